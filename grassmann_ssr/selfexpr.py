@@ -850,6 +850,7 @@ class _RingPositions(NamedTuple):
 
     p: int  # the slot of the new state
     m: int  # states in the window after the push
+    full: bool  # the window was full before the push (the oldest state leaves)
     order: Array  # physical slots of the window, oldest first (the new state last)
     others: list[slice]  # the slots of the other states, as at most two slices
 
@@ -978,8 +979,12 @@ class SSR(_Streaming):
             )
         warn_if_output_frozen(self.exclude_self, self.feed)
         self._needs_basis = self.affinity == "projection" or self.combine == "projector"
+        # The linear path stores x in its slot while combining (see _combine).
+        self._stores_x_in_combine = self.combine == "linear" and self.retraction is None
         self._buf: Array | None = None  # (window, *state_shape), physical ring order
-        self._gram: Array | None = None  # (window, window) or (N, window, window), physical
+        # (window, window) or (N, window, window), oldest first: logical order, so
+        # that the weights read it as it is (no permutation of the matrix per step).
+        self._gram: Array | None = None
         self._count = 0  # states held
         self._head = 0  # physical slot of the next state
 
@@ -1021,8 +1026,7 @@ class SSR(_Streaming):
         if self._gram is None:
             return np.empty((0, 0))
         m = self._count
-        order = self._order(m, m == self.window, (self._head - 1) % self.window)
-        return self._gram[..., order[:, None], order[None, :]].copy()
+        return self._gram[..., :m, :m].copy()
 
     # -- the step -------------------------------------------------------------------
     def step(self, state: ArrayLike) -> Array:
@@ -1072,15 +1076,19 @@ class SSR(_Streaming):
             shat, convex, backup = self._combine(pos, x, c)
             if self.feed == "corrected":
                 gh = self._corrected_row(pos, GL, c, shat, convex, backup)
-                G_new[..., pos.p, : pos.m] = gh
-                G_new[..., : pos.m, pos.p] = gh
+                G_new[..., pos.m - 1, : pos.m] = gh
+                G_new[..., : pos.m, pos.m - 1] = gh
         except ValueError:
             if first:  # a rejected first step leaves no buffers behind either
                 self._buf = self._gram = None
             raise
 
-        # Commit (nothing below can fail).
-        self._slot(pos.p)[...] = shat if self.feed == "corrected" else x
+        # Commit (nothing below can fail). The linear path already holds x in
+        # its slot, which is what feed="raw" keeps.
+        if self.feed == "corrected":
+            self._slot(pos.p)[...] = shat
+        elif not self._stores_x_in_combine:
+            self._slot(pos.p)[...] = x
         self._gram = G_new
         self._count = pos.m
         self._head = (pos.p + 1) % self.window
@@ -1125,7 +1133,7 @@ class SSR(_Streaming):
         full = self._count == self.window
         m = self.window if full else self._count + 1
         others = [sl for sl in (slice(0, p), slice(p + 1, m)) if sl.stop > sl.start]
-        return _RingPositions(p, m, self._order(m, full, p), others)
+        return _RingPositions(p, m, full, self._order(m, full, p), others)
 
     def _gram_row(self, pos: _RingPositions, x: Array) -> Array:
         """Phase 1: the inner products of ``x`` with the window and with itself.
@@ -1143,15 +1151,24 @@ class SSR(_Streaming):
     ) -> tuple[Array, Array, Array, Array]:
         """Phase 2: the new window's Gram matrix and its last row of weights.
 
-        Returns the Gram matrix in physical order (to keep), in logical
-        (oldest-first) order, the weights ``c`` in logical order ((m,) or
-        (N, m)) and which rows were degenerate. The weights are computed in
-        logical order by the function :func:`affinity` uses.
+        ``g`` is in physical order. Returns the Gram matrix to keep (window x
+        window, oldest first), the window's m x m block of it (contiguous), the
+        weights ``c`` in logical order ((m,) or (N, m)) and which rows were
+        degenerate. The weights are computed by the function :func:`affinity`
+        uses.
         """
-        G_new = self._gram.copy()
-        G_new[..., pos.p, : pos.m] = g
-        G_new[..., : pos.m, pos.p] = g
-        GL = G_new[..., pos.order[:, None], pos.order[None, :]]
+        m = pos.m
+        if pos.full:  # the oldest state leaves: shift the kept block up-left by one
+            G_new = np.empty_like(self._gram)
+            G_new[..., : m - 1, : m - 1] = self._gram[..., 1:, 1:]
+        else:
+            G_new = self._gram.copy()
+        g_log = g[..., pos.order]
+        G_new[..., m - 1, :m] = g_log
+        G_new[..., :m, m - 1] = g_log
+        # Contiguous, as the batch operator's matrix is: the weights' reductions
+        # then run over the same memory layout (bit-identical results).
+        GL = np.ascontiguousarray(G_new[..., :m, :m])
         C, deg, _ = _weights_from_gram(
             GL, self.affinity, temperature=self.temperature, exclude_self=self.exclude_self,
             ridge=self.ridge, last_row=True,
@@ -1217,19 +1234,18 @@ class SSR(_Streaming):
         ``<Shat, Shat> = c^T G c`` (no third read of the window). The projection
         kernel is not bilinear, and a mixed-sign row would amplify rounding by
         ``sum_j |c_j| > 1`` per step: the row is then computed from the data.
+        The row is returned in logical order (oldest first, ``Shat`` last).
         """
         if convex and self.affinity != "projection":
-            gh_log = np.einsum("...ij,...j->...i", GL, c)
-            gh = np.empty_like(gh_log)
-            gh[..., pos.order] = gh_log
-            gh[..., pos.p] = np.einsum("...i,...i->...", c, gh_log)
+            gh = np.einsum("...ij,...j->...i", GL, c)
+            gh[..., -1] = np.einsum("...i,...i->...", c, gh)
             return gh
         gh = self._inner(pos.others, shat, pos.m, pos.p)
         if not np.all(np.isfinite(gh[..., pos.p])):
             if backup is not None:
                 self._slot(pos.p)[...] = backup
             raise ValueError("state: the correction's squared norm overflows (step rejected)")
-        return gh
+        return gh[..., pos.order]
 
     def _slot(self, p: int) -> Array:
         """A view of physical slot p of the buffer."""
