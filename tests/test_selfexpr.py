@@ -726,6 +726,13 @@ def _rejecting_cases():
         if isinstance(make(), SSR):  # FuseAlpha and Identity form no inner products
             cases.append((make, [good, good + 1, good + 2, good], np.full((3, 4), 1e200),
                           r"state: the squared norm overflows"))
+    # A "dot" row with mixed signs: the window holds y = -0.99 x, so the row of x
+    # is about [-99, 100] and the correction 198 x is finite while its squared
+    # norm (4e4 <x, x>, <x, x> = 1e305) overflows. Rejected after x took the
+    # oldest state's slot, which must come back.
+    x_big = np.full((3, 4), np.sqrt(1e305 / 12))
+    cases.append((lambda: SSR(window=2), [-0.99 * x_big] * 4, x_big,
+                  r"state: the correction's squared norm overflows"))
     proj = lambda: SSR(window=3, affinity="dot", combine="projector", feed="raw")  # noqa: E731
     cases.append((proj, list(S[:3]), neg, r"weights: combine='projector' needs non-negative"))
     cases.append((lambda: SSR(window=3, affinity="projection", combine="projector"),
@@ -740,7 +747,9 @@ def _rejecting_params() -> list[tuple[int, int]]:
     out = []
     for case, (_, _, _, match) in enumerate(_rejecting_cases()):
         for prefix in (0, 1, 2, 4):
-            if prefix == 0 and ("expected shape" in match or "non-negative" in match):
+            # A window of one has nothing to overflow with.
+            if prefix == 0 and ("expected shape" in match or "non-negative" in match
+                                or "correction's" in match):
                 continue
             out.append((case, prefix))
     return out
