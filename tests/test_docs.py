@@ -124,9 +124,8 @@ def test_docs_cite_only_the_repositorys_own_files() -> None:
             if name not in OUTPUT_NAMES and not any((d / name).exists()
                                                     for d in (ROOT, ROOT / "docs")):
                 missing.append(f"{doc.name}: {name}")
-        # Data lives beside the checkout (shared/data/, docs/real_motion.md); nothing else
-        # there may be cited.
-        missing += [f"{doc.name}: {m}" for m in re.findall(r"shared/(?!data/)[\w/.-]+", text)]
+        # The data live beside the checkout, not in it: the docs name no path there.
+        missing += [f"{doc.name}: {m}" for m in re.findall(r"shared/[\w/.-]+", text)]
     missing += [f"references.bib: {m}" for m in
                 re.findall(r"shared/[\w/.-]+", BIB.read_text(encoding="utf-8"))]
     assert not missing, f"the docs cite what the repository does not hold: {missing}"
