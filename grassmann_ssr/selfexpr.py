@@ -979,8 +979,9 @@ class SSR(_Streaming):
             )
         warn_if_output_frozen(self.exclude_self, self.feed)
         self._needs_basis = self.affinity == "projection" or self.combine == "projector"
-        # The linear path stores x in its slot while combining (see _combine).
-        self._stores_x_in_combine = self.combine == "linear" and self.retraction is None
+        # Bases are combined by a mean or a retraction from a copy of the window; the
+        # linear path instead stores x in its slot and combines in place (_combine).
+        self._combines_bases = self.combine == "projector" or self.retraction is not None
         self._buf: Array | None = None  # (window, *state_shape), physical ring order
         # (window, window) or (N, window, window), oldest first: logical order, so
         # that the weights read it as it is (no permutation of the matrix per step).
@@ -1087,7 +1088,7 @@ class SSR(_Streaming):
         # its slot, which is what feed="raw" keeps.
         if self.feed == "corrected":
             self._slot(pos.p)[...] = shat
-        elif not self._stores_x_in_combine:
+        elif self._combines_bases:
             self._slot(pos.p)[...] = x
         self._gram = G_new
         self._count = pos.m
@@ -1185,7 +1186,7 @@ class SSR(_Streaming):
         where the slot of ``x`` was overwritten before a step that may still be
         rejected, a copy of its old content to restore.
         """
-        if self.combine == "projector" or self.retraction is not None:
+        if self._combines_bases:
             # Bases: small states; use the logical window so that the result is
             # what `combine_window` computes on the same window. Every buffered
             # state was validated as a basis when it entered, so the mean runs
