@@ -24,7 +24,8 @@ Tick labels
     5x10^-1.
 Files
     :func:`save` writes the PNG through a temporary file and an atomic rename:
-    a figure on disk is always whole.
+    a figure on disk is always whole; :func:`write_all` draws and saves a
+    list of figures one at a time.
 
 Figures use constrained layout (:func:`subplots`), which makes room for
 legends and colour bars outside the axes.
@@ -34,7 +35,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -52,7 +53,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.path import Path as MplPath
 from matplotlib.text import Text
-from matplotlib.ticker import FormatStrFormatter, FuncFormatter
+from matplotlib.ticker import FormatStrFormatter, FuncFormatter, NullLocator
 from matplotlib.transforms import Bbox
 
 __all__ = [
@@ -63,12 +64,14 @@ __all__ = [
     "fixed_ticks",
     "legend",
     "own_styles",
+    "plain_ticks",
     "proxy",
     "save",
     "style",
     "styled",
     "subplots",
     "swatch",
+    "write_all",
 ]
 
 #: The smallest font a saved figure may have, in points at its saved size.
@@ -309,6 +312,18 @@ def fixed_ticks(axis: Any) -> None:
     axis._figstyle_fixed_ticks = True
 
 
+def plain_ticks(axis: Any, values: Iterable[float]) -> None:
+    """Ticks at the distinct ``values`` only, labelled ``%g``, kept through :func:`save`.
+
+    For an axis whose data sit at a few grid values (e.g. the noise / speed
+    ratios of a study): no minor ticks, one label per value.
+    """
+    ticks = sorted(set(values))
+    axis.set_ticks(ticks, [f"{t:g}" for t in ticks])
+    axis.set_minor_locator(NullLocator())
+    fixed_ticks(axis)
+
+
 # --------------------------------------------------------------------------- saving
 
 
@@ -423,6 +438,30 @@ def save(fig: Figure, path: Path, dpi: int = DPI) -> None:
             tmp.replace(path)
     finally:
         plt.close(fig)
+
+
+def write_all(figdir: Path, figures: Iterable[tuple[str, Callable[[], Figure | None]]]
+              ) -> list[str]:
+    """Draw each ``(file name, draw)`` in turn and :func:`save` it into ``figdir``.
+
+    ``figdir`` is made if missing. A ``draw`` that returns None (no data for
+    its figure) writes nothing. Each figure is saved before the next is drawn,
+    so at most one is in memory.
+
+    Returns
+    -------
+    list of str
+        The file names written, in the order given.
+    """
+    figdir = Path(figdir)
+    figdir.mkdir(exist_ok=True)
+    made = []
+    for name, draw in figures:
+        fig = draw()
+        if fig is not None:
+            save(fig, figdir / name)
+            made.append(name)
+    return made
 
 
 def proxy(**kwargs: Any) -> Line2D:

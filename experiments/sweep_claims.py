@@ -18,7 +18,7 @@ import numpy as np
 
 from grassmann_ssr.theory import optimal_window
 from sweep_io import weight_matrix_from_rows
-from sweep_stats import Ratio, Table, paired_ratio, tally
+from sweep_stats import Ratio, Table, Tally, paired_ratio, refined_minimum, tally
 
 if TYPE_CHECKING:
     from sweep_plan import SweepConfig
@@ -54,6 +54,9 @@ class Claim:
     one-line verdict (under 70 characters; empty where a claim names none).
     ``numbers`` names the counts and errors behind the verdict, for the docs
     (``docs_numbers.py``'s ``law(n,name)``; claims 7 and 8 fill it).
+    ``tallies`` are the :func:`sweep_stats.tally` results the verdict is worded
+    from (one per variant for a claim judged per variant; none for a claim
+    with a rule of its own), whose counts the terminal's verdict sums.
     """
 
     number: int
@@ -62,15 +65,7 @@ class Claim:
     evidence: str
     key: str = ""
     numbers: dict = field(default_factory=dict)
-
-
-def short(r: Ratio) -> str:
-    """A ratio and its interval in three significant digits: ``0.497 [0.486, 0.507]``."""
-    if not math.isfinite(r.value):
-        return "n/a"
-    if not (math.isfinite(r.low) and math.isfinite(r.high)):
-        return f"{r.value:#.3g}"
-    return f"{r.value:#.3g} [{r.low:#.3g}, {r.high:#.3g}]"
+    tallies: tuple[Tally, ...] = ()
 
 
 def _variant(label: str) -> str:
@@ -84,14 +79,15 @@ def _pick(options, preferred):
     return next((p for p in preferred if p in options), options[0] if options else None)
 
 
-def _by_variant(items: list[tuple[str, str, str]]) -> tuple[str, str]:
-    """Verdict and evidence from ``(variant, verdict, text)`` items, grouped by variant."""
+def _by_variant(items: list[tuple[str, str, str]]) -> tuple[str, str, tuple[Tally, ...]]:
+    """Verdict, evidence and tallies from ``(variant, verdict, text)`` items, by variant."""
     groups: dict[str, list[tuple[str, str]]] = defaultdict(list)
     for variant, verdict, text in items:
         groups[variant].append((verdict, text))
-    verdicts = [f"{v}: {tally([x[0] for x in its])}" for v, its in groups.items()]
+    tallies = {v: tally([x[0] for x in its]) for v, its in groups.items()}
+    verdicts = [f"{v}: {t}" for v, t in tallies.items()]
     evidence = [f"{v}: " + "; ".join(x[1] for x in its) for v, its in groups.items()]
-    return ("; ".join(verdicts) or "not measured"), " / ".join(evidence)
+    return ("; ".join(verdicts) or "not measured"), " / ".join(evidence), tuple(tallies.values())
 
 
 def _ssr_labels(tab: Table, study: str) -> list[str]:
@@ -107,7 +103,7 @@ def claim1(tab: Table) -> Claim:
             rat = tab.ratio(key)
             items.append((label, rat.verdict(),
                           f"{r0['loop']}/{r0['drift']}: {rat.fmt()}"))
-    verdict, evidence = _by_variant(items)
+    verdict, evidence, tallies = _by_variant(items)
     best = []
     for loop in dict.fromkeys(tab.first(k)["loop"] for k in tab.select(study="main")):
         cands = [(tab.ratio(k).value, tab.first(k)["regularizer"], tab.first(k)["drift"])
@@ -126,11 +122,11 @@ def claim1(tab: Table) -> Claim:
     for label in (PAPER_SSR_RAW, PAPER_SSR):
         keys = tab.select(study="main", loop=loop, drift=drift, regularizer=label)
         if keys:
-            parts.append(f"{_variant(label)} {short(tab.ratio(keys[0]))}")
+            parts.append(f"{_variant(label)} {tab.ratio(keys[0]).short()}")
     key = f"{loop}/{drift}: " + ", ".join(parts) if parts else ""
     return Claim(1, "On continuous trajectories with drift, SSR (dot affinity, linear "
                  "combination, k = 8) lowers the mean deviation compared with none.",
-                 verdict, evidence, key)
+                 verdict, evidence, key, tallies=tallies)
 
 
 def claim4(tab: Table) -> Claim:
@@ -144,15 +140,16 @@ def claim4(tab: Table) -> Claim:
         verdicts.append(v)
         lines.append(f"{r0['loop']}/{r0['scenario']}/{r0['drift']}/{r0['regularizer']}: "
                      f"{rat.fmt()}")
-        setting[r0["loop"], r0["drift"]].append((rat.value, f"a = {r0['alpha']:g} {short(rat)}"))
+        setting[r0["loop"], r0["drift"]].append((rat.value, f"a = {r0['alpha']:g} {rat.short()}"))
     # The key: the best alpha in the open loop under i.i.d. drift (or the first setting).
     key = ""
     pick = _pick(setting, (("open", "iid"),))
     if pick is not None:
         best = min(setting[pick], key=lambda x: x[0] if math.isfinite(x[0]) else math.inf)
         key = f"{pick[0]}/{pick[1]}: {best[1]}"
+    verdict = tally(verdicts)
     return Claim(4, "FuseAlpha also helps on continuous trajectories (paper, appendix A).",
-                 tally(verdicts), "; ".join(lines), key)
+                 str(verdict), "; ".join(lines), key, tallies=(verdict,))
 
 
 def window_series(tab: Table, loop: str, scenario: str,
@@ -217,7 +214,7 @@ def claim2(tab: Table) -> Claim:
                 curves[label, loop, scen] = ks, rs
                 verdict, why = window_verdict(scen, ks, rs)
                 items.append((label, verdict, f"{loop}/{scen}: {why}"))
-    verdict, evidence = _by_variant(items)
+    verdict, evidence, tallies = _by_variant(items)
     # The key: the best and the largest window of the raw feed on the moving scene.
     key = ""
     pick = _pick(curves, [(lab, lp, sc) for lab in (PAPER_SSR_RAW, PAPER_SSR)
@@ -225,11 +222,11 @@ def claim2(tab: Table) -> Claim:
     if pick is not None:
         ks, rs = curves[pick]
         best = int(np.argmin([r.value for r in rs]))
-        key = (f"{_variant(pick[0])} {pick[1]}/{pick[2]}: k={ks[best]} {short(rs[best])}, "
-               f"k={ks[-1]} {short(rs[-1])}")
+        key = (f"{_variant(pick[0])} {pick[1]}/{pick[2]}: k={ks[best]} {rs[best].short()}, "
+               f"k={ks[-1]} {rs[-1].short()}")
     return Claim(2, "Returns diminish with k on static scenes, and large windows hurt on "
                  "moving or segmented trajectories (judged with the 95 % intervals).",
-                 verdict, evidence, key)
+                 verdict, evidence, key, tallies=tallies)
 
 
 def claim3(tab: Table) -> Claim:
@@ -250,15 +247,15 @@ def claim3(tab: Table) -> Claim:
             items.append((label, sparse.verdict(below=False),
                           f"{loop}: sparse {sparse.fmt()}, dense "
                           f"{dense.fmt() if dense else 'n/a'}"))
-    verdict, evidence = _by_variant(items)
+    verdict, evidence, tallies = _by_variant(items)
     pick = _pick(pairs, [(PAPER_SSR_RAW, "open"), (PAPER_SSR, "open")])
     key = ""
     if pick is not None:
         sparse, dense = pairs[pick]
-        key = (f"{_variant(pick[0])} {pick[1]}: sparse {short(sparse)}, dense "
-               f"{short(dense) if dense else 'n/a'}")
+        key = (f"{_variant(pick[0])} {pick[1]}: sparse {sparse.short()}, dense "
+               f"{dense.short() if dense else 'n/a'}")
     return Claim(3, "On sparse, short inputs SSR is worse than none (the paper's 7-Scenes "
-                 "result).", verdict, evidence, key)
+                 "result).", verdict, evidence, key, tallies=tallies)
 
 
 def loop_recall(W: np.ndarray, period: int, window: int) -> tuple[float, float]:
@@ -291,17 +288,18 @@ def claim5(tab: Table, arrays: Mapping[str, Mapping[str, np.ndarray]],
             lines.append(f"{label}: weight at lag {period} / weight at lag "
                          f"{period // 2} = {rat.fmt()} (mean weights "
                          f"{np.mean(wp):.4f} and {np.mean(wh):.4f})")
-            keys.append(f"{label[4:].split(',')[0]} {short(rat)}")  # the affinity's name
+            keys.append(f"{label[4:].split(',')[0]} {rat.short()}")  # the affinity's name
         else:
             verdicts.append("invalid")
             lines.append(f"{label}: a zero weight at one lap or half a lap")
     for key in tab.select(study="loop", reg_name="ssr"):
         lines.append(f"{tab.first(key)['regularizer']} deviation ratio to none: "
                      f"{tab.ratio(key).fmt()}")
+    verdict = tally(verdicts)
     return Claim(5, "On a loop, the affinity shows off-diagonal recall of earlier states "
                  "(more weight one lap back than half a lap back, 95 % interval above 1).",
-                 tally(verdicts), "; ".join(lines),
-                 "lap / half lap: " + ", ".join(keys) if keys else ""), mats
+                 str(verdict), "; ".join(lines),
+                 "lap / half lap: " + ", ".join(keys) if keys else "", tallies=(verdict,)), mats
 
 
 def loop_recalls(tab: Table, arrays: Mapping[str, Mapping[str, np.ndarray]], period: int
@@ -338,15 +336,7 @@ def kstar_data(tab: Table, cfg: SweepConfig) -> list[dict]:
             continue
         order = np.argsort(ks)
         ks_a, msd_a = np.array(ks)[order], np.array(msd)[order]
-        i = int(np.argmin(msd_a))
-        k_meas = float(ks_a[i])
-        if 0 < i < len(ks_a) - 1:
-            # Parabolic refinement in log k through the three points around the minimum.
-            x = np.log(ks_a[i - 1 : i + 2].astype(float))
-            y = msd_a[i - 1 : i + 2]
-            a, b, _ = np.polyfit(x, y, 2)
-            if a > 0:
-                k_meas = float(np.exp(np.clip(-b / (2 * a), x[0], x[-1])))
+        k_meas, i = refined_minimum(ks_a, msd_a)
         k_pred = float(optimal_window(cfg.kstar_sigma, v, cfg.n, cfg.r, integer=False))
         out.append({"ratio": ratio, "speed": v, "k_measured": k_meas, "k_predicted": k_pred,
                     "edge": i in (0, len(ks_a) - 1), "ks": ks_a, "msd": msd_a})

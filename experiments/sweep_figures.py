@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullLocator
 
 import figstyle
 from grassmann_ssr.theory import optimal_window
@@ -51,11 +50,6 @@ DASHES = {"none": "-", "fuse": (0, (6, 2)), "corrected": (0, (6, 2, 1.5, 2)),
           "raw": (0, (1.5, 1.5))}
 #: Markers of the series of the level study, one per regularizer (in order of appearance).
 MARKERS = ("o", "s", "^", "D", "v", "P", "X")
-
-
-def _save(fig: Figure, path: Path) -> None:
-    """The figure conventions applied and checked, and the PNG written atomically."""
-    figstyle.save(fig, path)
 
 
 def _dash(row: dict) -> object:
@@ -169,9 +163,9 @@ def window_ablation(tab: Table) -> Figure | None:
     # variants (second row); matplotlib fills a legend column by column.
     colors = [(figstyle.proxy(color=c, lw=3), s) for s, c in SCENARIO_COLORS.items()]
     # A variant that some loop lacks (the projector runs in the open loop only) says so.
-    where = {r: [lp for lp in loops if window_series(tab, lp, "static", r)[0]
-                 or window_series(tab, lp, "smooth", r)[0]
-                 or window_series(tab, lp, "segments", r)[0]] for r in regs}
+    where = {r: [lp for lp in loops
+                 if any(tab.select(study="window", loop=lp, scenario=scen, regularizer=r)
+                        for scen in SCENARIO_COLORS)] for r in regs}
     kinds = [(figstyle.proxy(color="k", **styles[r]),
               r if len(where[r]) == len(loops) else f"{r}: {', '.join(where[r])} loop only")
              for r in regs]
@@ -291,15 +285,10 @@ def kstar(kdata: list[dict], cfg: SweepConfig) -> Figure | None:
     pred = [optimal_window(cfg.kstar_sigma, cfg.kstar_sigma / g, cfg.n, cfg.r, integer=False)
             for g in grid]
     axes[1].loglog(grid, pred, "-", label="derived (docs/ssr.md)")
-    axes[1].set_xticks(ratios, [f"{g:g}" for g in ratios])
-    axes[1].xaxis.set_minor_locator(NullLocator())
+    figstyle.plain_ticks(axes[1].xaxis, ratios)
     kk = [d["k_measured"] for d in kdata] + list(pred)
-    yt = [k for k in (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
-          if min(kk) / 1.3 <= k <= max(kk) * 1.3]
-    axes[1].set_yticks(yt, [str(k) for k in yt])
-    axes[1].yaxis.set_minor_locator(NullLocator())
-    figstyle.fixed_ticks(axes[1].xaxis)
-    figstyle.fixed_ticks(axes[1].yaxis)
+    figstyle.plain_ticks(axes[1].yaxis, [k for k in (2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
+                                         if min(kk) / 1.3 <= k <= max(kk) * 1.3])
     axes[1].set_xlabel("noise / speed, sigma / v")
     axes[1].set_ylabel("k*")
     axes[1].set_title("Optimal window")
@@ -311,21 +300,13 @@ def write_figures(tab: Table, cfg: SweepConfig, arrays: Arrays, mats: Mapping[st
                   kdata: list[dict], figdir: Path) -> list[str]:
     """Draw every figure the results have data for into ``figdir``; their file names.
 
-    In the order of summary.md. Each figure is drawn and written before the
-    next is drawn, so at most one is in memory.
+    In the order of summary.md, one at a time (:func:`figstyle.write_all`).
     """
-    figdir.mkdir(exist_ok=True)
-    made = []
-    for name, draw in (
+    return figstyle.write_all(figdir, [
         ("deviation_over_time.png", lambda: deviation_over_time(tab, arrays)),
         ("deviation_vs_level.png", lambda: deviation_vs_level(tab)),
         ("window_ablation.png", lambda: window_ablation(tab)),
         ("sparse_vs_dense.png", lambda: sparse_vs_dense(tab, cfg)),
         ("loop_affinity.png", lambda: loop_affinity(mats, cfg)),
         ("kstar.png", lambda: kstar(kdata, cfg)),
-    ):
-        fig = draw()
-        if fig is not None:
-            _save(fig, figdir / name)
-            made.append(name)
-    return made
+    ])

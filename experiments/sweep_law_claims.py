@@ -24,7 +24,7 @@ import numpy as np
 
 from grassmann_ssr import theory
 from sweep_claims import Claim
-from sweep_stats import Ratio, Table
+from sweep_stats import Ratio, Table, baseline_id, extras_of, refined_minimum
 from sweep_vocab import DIAGNOSIS_FIELDS, FEEDS, TOKEN_NOISE, TOKENS_PER_FRAME
 
 __all__ = [
@@ -32,7 +32,6 @@ __all__ = [
     "claim7",
     "claim8",
     "diagnostic_data",
-    "extras_of",
     "measured_best_window",
     "memories",
     "phase_data",
@@ -56,15 +55,6 @@ MAX_NOISE_ANGLE = 0.3
 #: ... and a lag short against the measured tail (the second half of T frames): L <= T / 8,
 #: so the tail starts after at least four lags of the start at the truth.
 LAG_FRACTION_OF_T = 1 / 8
-
-
-def extras_of(cell_id: str) -> dict[str, float]:
-    """The ``name=value`` parts a cell id carries after its 12 fields (e.g. ``gamma``)."""
-    out = {}
-    for part in cell_id.split("|")[12:]:
-        name, _, value = part.partition("=")
-        out[name] = float(value)
-    return out
 
 
 def memories(tab: Table, arrays: Arrays) -> dict[tuple[str, float | None], dict]:
@@ -163,9 +153,7 @@ def phase_data(tab: Table, mem: Mapping[tuple[str, float | None], dict]) -> list
         beta = m["memory"]
         s = int(r0["r"] * (r0["n"] - r0["r"]))
         sigma, speed, k, feed = r0["level"], r0["speed"], int(r0["window"]), r0["feed"]
-        base_key = key.split("|")
-        base_key[4], base_key[5] = "none", "k=1"
-        noise = _noise(tab, "|".join(base_key), r0["loop"], sigma, speed, s, beta)
+        noise = _noise(tab, baseline_id(key), r0["loop"], sigma, speed, s, beta)
         g = theory.total_filter(k, feed=feed, memory=beta, loop="feedback")
         h = theory.exponential_filter(beta)
         base = h.msd(speed, noise)
@@ -197,8 +185,7 @@ def claim7(points: list[PhasePoint]) -> Claim:
             "holds (a linear model, small angles, a short lag).")
     if not points:
         return Claim(7, text, "not measured", "no phase or main-study closed-loop settings")
-    decisive = [p for p in points if p.measured.n >= 2 and not p.measured.failed
-                and (p.measured.high < 1.0 or p.measured.low > 1.0)]
+    decisive = [p for p in points if p.measured.excludes_one()]
     agree = [p for p in decisive if (p.measured.value < 1.0) == (p.predicted < 1.0)]
     regime = [p for p in points if p.regime]
     errors = [_error(p) for p in regime]
@@ -259,14 +246,8 @@ def measured_best_window(windows: np.ndarray, ratios: np.ndarray) -> tuple[float
     window (then the best window is at least that, not measured).
     """
     ks = np.concatenate([[1.0], windows])
-    vals = np.concatenate([[1.0], ratios])
-    i = int(np.argmin(vals))
-    if 0 < i < ks.size - 1:
-        x = np.log(ks[i - 1 : i + 2])
-        a, b, _ = np.polyfit(x, vals[i - 1 : i + 2], 2)
-        if a > 0:
-            return float(np.exp(np.clip(-b / (2 * a), x[0], x[-1]))), False
-    return float(ks[i]), i == ks.size - 1
+    k, i = refined_minimum(ks, np.concatenate([[1.0], ratios]))
+    return k, i == ks.size - 1
 
 
 def diagnostic_data(tab: Table, arrays: Arrays) -> list[dict]:

@@ -11,7 +11,7 @@
                         SSR applied post hoc to the same streams.
 
 They follow the conventions of :mod:`figstyle` (fonts, legends, ticks), which
-:func:`write_law_figures` checks when it saves them.
+:func:`write_law_figures` checks when it saves them (:func:`figstyle.write_all`).
 """
 
 from __future__ import annotations
@@ -19,16 +19,19 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import TwoSlopeNorm
 from matplotlib.figure import Figure
-from matplotlib.ticker import NullLocator
 
 import figstyle
 from grassmann_ssr import theory
-from sweep_law_claims import PhasePoint
+from sweep_law_claims import KSTAR_TOL_8, RATIO_TOL_8, PhasePoint
+from sweep_vocab import TRACKER_GAMMA
+
+if TYPE_CHECKING:
+    from sweep_plan import SweepConfig
 
 __all__ = ["diagnostic", "memory", "phase_attention", "phase_tracker", "write_law_figures"]
 
@@ -38,13 +41,14 @@ _CMAP = "RdBu_r"  # blue: SSR lowers the MSD, red: it raises it
 
 
 @figstyle.styled
-def memory(mem: Mapping[tuple[str, float | None], dict]) -> Figure | None:
+def memory(mem: Mapping[tuple[str, float | None], dict], cfg: SweepConfig) -> Figure | None:
     """Step responses and their lag-matched exponentials, one line per model.
 
     Left: the fraction of the step followed. Right: what is still missing,
     ``1 - r_t``, on a log scale, where an exponential memory is a straight line
     (dotted: ``beta^(t+1)`` with the lag-matched beta), so the departure of a
-    nonlinear model from its effective memory is visible.
+    nonlinear model from its effective memory is visible. ``cfg`` gives the
+    step (``memory_step``).
     """
     if not mem:
         return None
@@ -66,11 +70,10 @@ def memory(mem: Mapping[tuple[str, float | None], dict]) -> Figure | None:
     axes[1].set_ylim(1e-4, 1.2)
     for ax in axes:
         ax.set_xlim(0, t_max)
-        ax.set_xlabel("frames after a 0.01 rad step of the truth", fontsize=FONT)
-        ax.tick_params(labelsize=FONT)
+        ax.set_xlabel(f"frames after a {cfg.memory_step:g} rad step of the truth", fontsize=FONT)
     figstyle.figure_legend(fig, source=axes[0], ncols=3)
     fig.suptitle("Memory of the closed-loop models: step responses and the exponential "
-                 "memory of equal lag (tracker without gamma: its default, 0.9)",
+                 f"memory of equal lag (tracker without gamma: its default, {TRACKER_GAMMA:g})",
                  fontsize=FONT + 1)
     return fig
 
@@ -109,13 +112,6 @@ def _grid_axes(n_panels: int, row_height: float, width: float, rows: int = 1):
                              squeeze=False)
 
 
-def _plain_ticks(ax, axis: str, values: Sequence[float]) -> None:
-    ticks = sorted(set(values))
-    target = ax.yaxis if axis == "y" else ax.xaxis
-    target.set_ticks(ticks, [f"{t:g}" for t in ticks])
-    target.set_minor_locator(NullLocator())
-
-
 @figstyle.styled
 def phase_tracker(points: Sequence[PhasePoint]) -> Figure | None:
     """The tracker's phase map with the predicted boundary, one panel per (feed, k)."""
@@ -145,16 +141,14 @@ def phase_tracker(points: Sequence[PhasePoint]) -> Figure | None:
         ax.set_yscale("log")
         ax.set_xlim(-0.05, 1.0)
         ax.set_ylim(min(ys) / 3.5, max(ys) * 2.5)
-        _plain_ticks(ax, "y", ys)
+        figstyle.plain_ticks(ax.yaxis, ys)
         ax.set_xlabel("model memory beta (from its step response)", fontsize=FONT)
         ax.set_ylabel("drift noise / speed, sigma / v", fontsize=FONT)
         ax.set_title(f"SSR {feed} feed, k = {k}", fontsize=FONT + 1)
-        ax.tick_params(labelsize=FONT)
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
     cb = fig.colorbar(sc, ax=list(axes.ravel()), fraction=0.03, pad=0.02, extend="both")
     cb.set_label("log2 of the measured MSD ratio to none", fontsize=FONT)
-    cb.ax.tick_params(labelsize=FONT)
     fig.suptitle("Tracker with SSR in its loop: measured MSD ratio (predicted by the feedback "
                  "law).\nAbove the dashed line the law says SSR helps; grey edge: outside the "
                  "linearised regime (docs/theory.md)", fontsize=FONT + 1)
@@ -193,16 +187,14 @@ def phase_attention(points: Sequence[PhasePoint]) -> Figure | None:
             ax.set_yscale("log")
             ax.set_xlim(min(xs) / 3, max(xs) * 3)
             ax.set_ylim(min(ys) / 3, max(ys) * 4)
-            _plain_ticks(ax, "x", xs)
-            _plain_ticks(ax, "y", ys)
+            figstyle.plain_ticks(ax.xaxis, xs)
+            figstyle.plain_ticks(ax.yaxis, ys)
             ax.set_xlabel("speed v (rad / frame)", fontsize=FONT)
             ax.set_ylabel("drift noise sigma (rad)", fontsize=FONT)
             ax.set_title(f"{loop.replace('attention-', '')} (beta = {beta:.2f}): SSR {feed}, "
                          f"k = {k}", fontsize=FONT + 1)
-            ax.tick_params(labelsize=FONT)
     cb = fig.colorbar(sc, ax=list(axes.ravel()), fraction=0.03, pad=0.02, extend="both")
     cb.set_label("log2 of the measured MSD ratio to none", fontsize=FONT)
-    cb.ax.tick_params(labelsize=FONT)
     fig.suptitle("Attention models (rows: overwrite, gated) with SSR in their loop: measured "
                  "MSD ratio (predicted).\nAbove the dashed line the law says SSR helps (an "
                  "effective, lag-matched memory; the noise calibrated on the run without SSR)",
@@ -226,7 +218,8 @@ def diagnostic(data: Sequence[dict]) -> Figure | None:
         if math.isfinite(d["ratio_measured"]):
             axes[1].scatter(d["ratio_measured"], d["ratio_predicted"], marker=mk, s=46, c=face,
                             edgecolors=color, linewidths=1.2)
-    for ax, tol, name in ((axes[0], 0.20, "best window k*"), (axes[1], 0.15, "MSD ratio to none")):
+    for ax, tol, name in ((axes[0], KSTAR_TOL_8, "best window k*"),
+                          (axes[1], RATIO_TOL_8, "MSD ratio to none")):
         ax.set_xscale("log")
         ax.set_yscale("log")
         lo, hi = ax.get_xlim()
@@ -238,36 +231,31 @@ def diagnostic(data: Sequence[dict]) -> Figure | None:
         ax.set_ylim(lo, hi)
         ax.set_xlabel(f"measured {name} (SSR post hoc, against the truth)", fontsize=FONT)
         ax.set_ylabel(f"predicted {name} (from the stream alone)", fontsize=FONT)
-        ax.tick_params(labelsize=FONT)
-    handles = [plt.Line2D([], [], marker=m, ls="", color="k", mfc="none", label=lp)
+    handles = [figstyle.proxy(marker=m, ls="", color="k", mfc="none", label=lp)
                for lp, m in _LOOP_MARKERS.items() if any(d["loop"] == lp for d in data)]
-    handles += [plt.Line2D([], [], marker="o", ls="", color=c, label=f"{f} feed")
+    handles += [figstyle.proxy(marker="o", ls="", color=c, label=f"{f} feed")
                 for f, c in (("raw", "tab:blue"), ("corrected", "tab:orange"))]
-    handles += [plt.Line2D([], [], marker="o", ls="", color="k", mfc="none",
-                           label="hollow: not identifiable")]
+    handles += [figstyle.proxy(marker="o", ls="", color="k", mfc="none",
+                               label="hollow: not identifiable")]
     handles.append(figstyle.swatch("0.85", label="the claim's tolerance"))
     figstyle.figure_legend(fig, handles=handles, ncols=4)
-    axes[0].set_title("Best window (tolerance 20 %)", fontsize=FONT + 1)
-    axes[1].set_title("Ratio at the predicted window (tolerance 15 %)", fontsize=FONT + 1)
+    axes[0].set_title(f"Best window (tolerance {100 * KSTAR_TOL_8:g} %)", fontsize=FONT + 1)
+    axes[1].set_title(f"Ratio at the predicted window (tolerance {100 * RATIO_TOL_8:g} %)",
+                      fontsize=FONT + 1)
     fig.suptitle("The stream diagnostic against SSR applied post hoc", fontsize=FONT + 1)
     return fig
 
 
-def write_law_figures(mem: Mapping[tuple[str, float | None], dict],
+def write_law_figures(cfg: SweepConfig, mem: Mapping[tuple[str, float | None], dict],
                       points: Sequence[PhasePoint], ddata: Sequence[dict],
                       figdir: Path) -> list[str]:
-    """Draw the figures of claims 7 and 8 into ``figdir`` (PNG, atomic); their file names."""
-    figdir.mkdir(exist_ok=True)
-    made = []
-    for name, draw in (
-        ("memory.png", lambda: memory(mem)),
+    """Draw the figures of claims 7 and 8 into ``figdir`` (PNG, atomic); their file names.
+
+    One at a time, in the order of summary.md (:func:`figstyle.write_all`).
+    """
+    return figstyle.write_all(figdir, [
+        ("memory.png", lambda: memory(mem, cfg)),
         ("phase_tracker.png", lambda: phase_tracker(points)),
         ("phase_attention.png", lambda: phase_attention(points)),
         ("diagnostic.png", lambda: diagnostic(ddata)),
-    ):
-        fig = draw()
-        if fig is None:
-            continue
-        figstyle.save(fig, figdir / name)
-        made.append(name)
-    return made
+    ])

@@ -23,10 +23,9 @@ Each *study* tests one or more of the claims of ``docs/experiments.md``:
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import study_cli
 from sweep_cells import DRIFTS, NONE, Cell, RegularizerSpec
@@ -38,12 +37,11 @@ from sweep_vocab import (
     REG_NAMES,
     SCENARIOS,
     check_choices,
+    check_nonempty,
 )
 
 STUDIES = ("main", "levels", "window", "sparse", "loop", "kstar", "long", "memory", "phase",
            "diagnostic")
-#: The tracker's memory parameter when a cell does not set one (ToyTracker's default).
-TRACKER_GAMMA = 0.9
 #: The "continuous" scenarios: those of the window study (claim 2) and the ones the
 #: main study (claims 1 and 4) may run on.
 CONTINUOUS = ("static", "smooth", "segments")
@@ -103,7 +101,7 @@ class SweepConfig:
 
     def to_json(self) -> str:
         """The configuration as ``config.json`` records it (sorted keys, lists for tuples)."""
-        return json.dumps(asdict(self), sort_keys=True, indent=1)
+        return study_cli.config_to_json(self)
 
     @classmethod
     def from_json(cls, text: str) -> SweepConfig:
@@ -179,8 +177,7 @@ def validate(cfg: SweepConfig) -> None:
         ("alphas", cfg.alphas),
         ("kstar-ratios", cfg.kstar_ratios),
     ):
-        if len(values) == 0:
-            raise ValueError(f"--{flag}: expected at least one value, got an empty list")
+        check_nonempty(f"--{flag}", values)
     for flag, values in (("windows", cfg.windows), ("kstar-windows", cfg.kstar_windows)):
         bad = [k for k in values if k < 1]
         if bad:
@@ -224,8 +221,7 @@ def _validate_theory_studies(cfg: SweepConfig) -> None:
     for flag, values in (("phase-gammas", cfg.phase_gammas), ("phase-ratios", cfg.phase_ratios),
                          ("phase-windows", cfg.phase_windows), ("phase-levels", cfg.phase_levels),
                          ("phase-speeds", cfg.phase_speeds), ("diag-ratios", cfg.diag_ratios)):
-        if len(values) == 0:
-            raise ValueError(f"--{flag}: expected at least one value, got an empty list")
+        check_nonempty(f"--{flag}", values)
         if any(not (x > 0 and math.isfinite(x)) for x in values):
             raise ValueError(f"--{flag}: expected finite values > 0, got {list(values)}")
     if any(k < 1 for k in cfg.phase_windows):

@@ -6,7 +6,8 @@ paired; the reported ratio is the geometric mean over seeds with a 95 %
 Student-t interval on ``log rho_s``. A claim "holds" when the interval lies on
 the claimed side of 1, "holds (not significant)" when only the point estimate
 does, and "does not hold" otherwise; :func:`tally` sums those verdicts over
-the settings of a claim.
+the settings of a claim (a :class:`Tally`: its counts and their wording).
+:func:`refined_minimum` locates the minimum of a curve against the window k.
 
 Everything here is a function of the rows of ``results.csv`` (:class:`Table`);
 nothing runs a cell.
@@ -21,7 +22,17 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-__all__ = ["Ratio", "Table", "group_key", "paired_ratio", "tally"]
+__all__ = [
+    "Ratio",
+    "Table",
+    "Tally",
+    "baseline_id",
+    "extras_of",
+    "group_key",
+    "paired_ratio",
+    "refined_minimum",
+    "tally",
+]
 
 
 @dataclass
@@ -41,6 +52,37 @@ class Ratio:
         if self.n < 2:
             return f"{self.value:.3f}{note}"
         return f"{self.value:.3f} [{self.low:.3f}, {self.high:.3f}]{note}"
+
+    def short(self) -> str:
+        """The ratio and its interval in three significant digits: ``0.497 [0.486, 0.507]``.
+
+        ``n/a`` without a ratio, the ratio alone without an interval; failed
+        seeds are not mentioned (:meth:`fmt` says them).
+
+        Examples
+        --------
+        >>> Ratio(0.4971, 0.4862, 0.5074, 5).short()
+        '0.497 [0.486, 0.507]'
+        >>> Ratio(2.0, math.nan, math.nan, 1).short()
+        '2.00'
+        """
+        if not math.isfinite(self.value):
+            return "n/a"
+        if not (math.isfinite(self.low) and math.isfinite(self.high)):
+            return f"{self.value:#.3g}"
+        return f"{self.value:#.3g} [{self.low:#.3g}, {self.high:#.3g}]"
+
+    def excludes_one(self) -> bool:
+        """Whether the 95 % interval lies wholly on one side of 1.
+
+        Only an interval of two seeds or more, none of them failed, counts.
+
+        Examples
+        --------
+        >>> Ratio(0.8, 0.7, 0.9, 5).excludes_one(), Ratio(0.8, 0.7, 1.1, 5).excludes_one()
+        (True, False)
+        """
+        return self.n >= 2 and not self.failed and (self.high < 1.0 or self.low > 1.0)
 
     def verdict(self, below: bool = True) -> str:
         """'holds' / 'holds (not significant)' / 'does not hold' for ratio < 1 (or > 1)."""
@@ -85,12 +127,62 @@ def group_key(cell_id: str) -> str:
     return "|".join(p for p in cell_id.split("|") if not p.startswith("seed="))
 
 
-def _baseline_id(cell_id: str) -> str:
-    # Fields 4 and 5 of a cell id are the regularizer and the window (sweep_cells.Cell).
+def baseline_id(cell_id: str) -> str:
+    """The id of a cell's unregularized baseline: regularizer ``none``, window ``k=1``.
+
+    Fields 4 and 5 of a cell id are the regularizer and the window
+    (``sweep_cells.Cell.cell_id``); the rest, seed included, is kept, so a
+    group key (:func:`group_key`) gives the baseline's group key.
+
+    Examples
+    --------
+    >>> baseline_id("main|open|smooth|iid=0.02|ssr(dot,linear,raw)|k=8|seed=3")
+    'main|open|smooth|iid=0.02|none|k=1|seed=3'
+    """
     parts = cell_id.split("|")
     parts[4] = "none"
     parts[5] = "k=1"
     return "|".join(parts)
+
+
+def extras_of(cell_id: str) -> dict[str, float]:
+    """The ``name=value`` parts a cell id carries after its 12 fields (e.g. ``gamma``).
+
+    Examples
+    --------
+    >>> extras_of("phase|tracker|smooth|iid=0.02|none|k=1|v=0.005|T=200|s=1|n=16|r=2|"
+    ...           "seed=0|gamma=0.25")
+    {'gamma': 0.25}
+    """
+    out = {}
+    for part in cell_id.split("|")[12:]:
+        name, _, value = part.partition("=")
+        out[name] = float(value)
+    return out
+
+
+def refined_minimum(ks: np.ndarray, values: np.ndarray) -> tuple[float, int]:
+    """The window of the least value, refined by a parabola in log k; and its grid index.
+
+    ``ks`` ascending. Where the least value is inside the grid, the parabola
+    through it and its two neighbours (against ``log k``) gives the window, if
+    it opens upwards, clipped to those neighbours; otherwise the window is the
+    grid's. The caller judges the edges from the index.
+
+    Examples
+    --------
+    >>> refined_minimum(np.array([1, 2, 4]), np.array([2.0, 1.0, 2.0]))
+    (2.0, 1)
+    >>> refined_minimum(np.array([1, 2, 4]), np.array([3.0, 2.0, 1.0]))
+    (4.0, 2)
+    """
+    i = int(np.argmin(values))
+    if 0 < i < len(ks) - 1:
+        x = np.log(np.asarray(ks[i - 1 : i + 2], dtype=float))
+        a, b, _ = np.polyfit(x, values[i - 1 : i + 2], 2)
+        if a > 0:
+            return float(np.exp(np.clip(-b / (2 * a), x[0], x[-1]))), i
+    return float(ks[i]), i
 
 
 class Table:
@@ -121,7 +213,7 @@ class Table:
         """Paired ratio to the baseline; seeds without a usable pair are counted, not hidden."""
         vals, base, failed = [], [], 0
         for r in self.groups[key]:
-            b = self.by_id.get(_baseline_id(r["cell_id"]))
+            b = self.by_id.get(baseline_id(r["cell_id"]))
             ok = b is not None and all(math.isfinite(x) and x > 0 for x in (b[col], r[col]))
             if ok:
                 vals.append(r[col])
@@ -135,25 +227,51 @@ class Table:
         return self.groups[key][0]
 
 
-def tally(verdicts: list[str]) -> str:
+@dataclass(frozen=True)
+class Tally:
+    """The verdict of a claim over its settings (:func:`tally`): counts and their wording.
+
+    ``held`` settings of ``total`` hold (significantly or not; 0 when the
+    tally is invalid), ``invalid`` have failed seeds; ``str()`` is ``text``.
+    """
+
+    held: int
+    total: int
+    invalid: int
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def tally(verdicts: list[str]) -> Tally:
     """One verdict for a claim from the verdicts of its settings.
 
     "holds" only when every setting holds, with how many significantly;
     "invalid" as soon as one setting has failed seeds; otherwise how many of
     the settings hold.
+
+    Examples
+    --------
+    >>> t = tally(["holds", "does not hold", "holds (not significant)"])
+    >>> str(t), (t.held, t.total, t.invalid)
+    ('partly: holds in 2 of 3 settings (1 significant)', (2, 3, 0))
     """
     if not verdicts:
-        return "not measured"
+        return Tally(0, 0, 0, "not measured")
     n = len(verdicts)
     bad = verdicts.count("invalid")
     if bad:
-        return f"invalid: {bad} of {n} settings have failed seeds"
+        return Tally(0, n, bad, f"invalid: {bad} of {n} settings have failed seeds")
     sig = verdicts.count("holds")
     weak = verdicts.count("holds (not significant)")
+    held = sig + weak
     if sig == n:
-        return f"holds (all {n} settings, significant)"
-    if sig + weak == n:
-        return f"holds in all {n} settings ({sig} significant)"
-    if sig + weak == 0:
-        return f"does not hold (0 of {n} settings)"
-    return f"partly: holds in {sig + weak} of {n} settings ({sig} significant)"
+        text = f"holds (all {n} settings, significant)"
+    elif held == n:
+        text = f"holds in all {n} settings ({sig} significant)"
+    elif held == 0:
+        text = f"does not hold (0 of {n} settings)"
+    else:
+        text = f"partly: holds in {held} of {n} settings ({sig} significant)"
+    return Tally(held, n, 0, text)

@@ -9,11 +9,12 @@ open loop beside the closed ones, and the regularizer families.
 
 :func:`bad_choice` words a rejected value the way the package does, ``"<name>:
 expected one of 'a', 'b', got 'x'"``; it is written again here because the
-package's own formatter is private.
+package's own formatter is private. :func:`check_nonempty` words an empty list.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Iterable, Iterator, Sequence
 
 from grassmann_ssr import selfexpr, toy_recurrent, trajectories
@@ -29,8 +30,10 @@ __all__ = [
     "SCENARIOS",
     "TOKENS_PER_FRAME",
     "TOKEN_NOISE",
+    "TRACKER_GAMMA",
     "bad_choice",
     "check_choices",
+    "check_nonempty",
     "drift_kinds",
 ]
 
@@ -45,6 +48,9 @@ REG_NAMES = ("none", "fuse", "ssr")
 TOKEN_NOISE = 0.05
 #: Tokens per frame in the closed loops.
 TOKENS_PER_FRAME = 24
+#: The tracker's memory parameter when a cell does not set one: ToyTracker's default,
+#: which the cells leave to the package (sweep_law_cells.make_model).
+TRACKER_GAMMA: float = inspect.signature(toy_recurrent.ToyTracker).parameters["gamma"].default
 #: The values of a diagnostic cell's ``diagnosis`` array, in order (sweep_law_cells writes
 #: it, sweep_law_claims reads it).
 DIAGNOSIS_FIELDS = (
@@ -108,6 +114,25 @@ def bad_choice(name: str, valid: Sequence, got: object) -> str:
     return f"{name}: expected one of {', '.join(repr(v) for v in valid)}, got {got!r}"
 
 
+def check_nonempty(flag: str, values: Sequence) -> None:
+    """Reject an empty list of values for ``flag``.
+
+    Raises
+    ------
+    ValueError
+        Naming ``flag``: ``values`` is empty.
+
+    Examples
+    --------
+    >>> check_nonempty("--windows", ())
+    Traceback (most recent call last):
+    ...
+    ValueError: --windows: expected at least one value, got an empty list
+    """
+    if len(values) == 0:
+        raise ValueError(f"{flag}: expected at least one value, got an empty list")
+
+
 def check_choices(flag: str, values: Sequence, valid: Sequence) -> None:
     """Reject an empty list, or a list with a value outside ``valid`` (its first one).
 
@@ -116,8 +141,7 @@ def check_choices(flag: str, values: Sequence, valid: Sequence) -> None:
     ValueError
         Naming ``flag``: ``values`` is empty, or holds a value not in ``valid``.
     """
-    if len(values) == 0:
-        raise ValueError(f"{flag}: expected at least one value, got an empty list")
+    check_nonempty(flag, values)
     for v in values:
         if v not in valid:
             raise ValueError(bad_choice(flag, valid, v))

@@ -100,3 +100,35 @@ def test_a_figure_legend_keeps_to_the_figures_width(tmp_path: Path) -> None:
     (leg,) = fig.legends
     renderer = _drawn_legend(fig)
     assert leg.get_window_extent(renderer).width <= fig.bbox.width
+
+
+def test_plain_ticks_label_the_distinct_values_only(tmp_path: Path) -> None:
+    fig, ax = figstyle.subplots()
+    ax.loglog([0.0025, 0.01, 0.0025, 0.04], [2, 5, 3, 64], "o")
+    figstyle.plain_ticks(ax.xaxis, [0.01, 0.0025, 0.04, 0.01])
+    figstyle.plain_ticks(ax.yaxis, [2, 3, 64])
+    figstyle.save(fig, tmp_path / "h.png")  # the labels survive the plain log labelling
+    assert list(ax.xaxis.get_majorticklocs()) == [0.0025, 0.01, 0.04]
+    assert [t.get_text() for t in ax.xaxis.get_ticklabels()] == ["0.0025", "0.01", "0.04"]
+    assert [t.get_text() for t in ax.yaxis.get_ticklabels()] == ["2", "3", "64"]
+    assert len(ax.xaxis.get_minorticklocs()) == len(ax.yaxis.get_minorticklocs()) == 0
+
+
+def test_write_all_saves_what_was_drawn_in_order(tmp_path: Path) -> None:
+    def line() -> object:
+        fig, ax = figstyle.subplots(figsize=(3, 2))
+        ax.plot([0, 1], [0, 1])
+        return fig
+
+    drawn = []
+
+    def track(name, draw):
+        return name, lambda: drawn.append(name) or draw()
+
+    figdir = tmp_path / "figures"  # made if missing
+    made = figstyle.write_all(figdir, [track("b.png", line), track("none.png", lambda: None),
+                                       track("a.png", line)])
+    assert made == ["b.png", "a.png"] and drawn == ["b.png", "none.png", "a.png"]
+    assert sorted(p.name for p in figdir.iterdir()) == ["a.png", "b.png"]
+    assert figstyle.write_all(figdir, []) == []  # an existing folder is kept
+    assert sorted(p.name for p in figdir.iterdir()) == ["a.png", "b.png"]

@@ -57,18 +57,33 @@ def test_window_claim_uses_the_intervals() -> None:
     ],
 )
 def test_compact_verdict_counts_the_settings_of_every_tally(verdicts, expected) -> None:
-    # The terminal's verdict reads back sweep_stats.tally's words: a change of wording
-    # there must not silently turn it into the fallback.
+    # The terminal's verdict sums the counts of the claim's tallies, not their words.
     import sweep_report
 
-    text = "; ".join(f"variant {i}: {sweep_stats.tally(v)}" for i, v in enumerate(verdicts))
-    assert sweep_report.compact_verdict(text) == expected
+    tallies = tuple(sweep_stats.tally(v) for v in verdicts)
+    text = "; ".join(f"variant {i}: {t}" for i, t in enumerate(tallies))
+    claim = sweep_claims.Claim(1, "text", text, "e", tallies=tallies)
+    assert sweep_report.compact_verdict(claim) == expected
+
+
+def test_compact_verdict_without_a_tally_keeps_the_first_words() -> None:
+    import sweep_report
+
+    for verdict, expected in (("holds (exponent within 0.1, every k* within 15 %)", "holds"),
+                              ("not measured (fewer than two interior minima)", "not measured"),
+                              ("does not hold", "does not hold")):
+        assert sweep_report.compact_verdict(sweep_claims.Claim(6, "t", verdict, "e")) == expected
+    # A tally of no setting ("not measured") is no count either.
+    empty = sweep_stats.tally([])
+    claim = sweep_claims.Claim(4, "t", str(empty), "e", tallies=(empty,))
+    assert sweep_report.compact_verdict(claim) == "not measured"
 
 
 def test_verdict_lines_stay_under_100_characters() -> None:
     import sweep_report
 
-    claims = [sweep_claims.Claim(1, "text", "holds (all 2 settings, significant)", "e", "k" * 60),
+    held = sweep_stats.tally(["holds", "holds"])
+    claims = [sweep_claims.Claim(1, "text", str(held), "e", "k" * 60, tallies=(held,)),
               sweep_claims.Claim(7, "text", "x" * 200, "e")]
     lines = sweep_report.verdict_lines(claims)
     assert lines[1] == f"    1  {'holds (2/2)':20}  {'k' * 60}"
@@ -109,6 +124,10 @@ def test_claim1_tallies_each_feed_over_the_loops() -> None:
     assert c.number == 1
     assert c.verdict == (f"{SSR}: holds in all 2 settings (1 significant); "
                          f"{RAW}: partly: holds in 1 of 2 settings (1 significant)")
+    # The claim carries the tallies its verdict is worded from, one per feed.
+    assert [(t.held, t.total, t.invalid) for t in c.tallies] == [(2, 2, 0), (1, 2, 0)]
+    assert c.verdict == "; ".join(f"{lab}: {t}" for lab, t in zip((SSR, RAW), c.tallies,
+                                                                  strict=True))
     assert c.evidence == (
         f"{SSR}: open/iid: {expected_fmt(SIG)}; tracker/iid: {expected_fmt(WEAK)} / "
         f"{RAW}: open/iid: {expected_fmt(UP)}; tracker/iid: {expected_fmt(SIG)}"
@@ -137,6 +156,7 @@ def test_claim4_tallies_every_fuse_setting_of_the_main_study() -> None:
            .add(SIG, study="window", regularizer="fuse(a=0.5)").table())
     c = sweep_claims.claim4(tab)
     assert c.verdict == "partly: holds in 2 of 3 settings (1 significant)"
+    assert [(t.held, t.total, t.invalid) for t in c.tallies] == [(2, 3, 0)]
     assert c.evidence == "; ".join(
         f"open/smooth/iid/{lab}: {expected_fmt(q)}"
         for lab, q in (("fuse(a=0.5)", SIG), ("fuse(a=0.9)", UP), ("fuse(a=0.1)", WEAK)))

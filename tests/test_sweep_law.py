@@ -9,6 +9,11 @@ exponential response implies).
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -16,8 +21,10 @@ import pytest
 import sweep_law_cells
 import sweep_law_claims as lc
 from grassmann_ssr import manifold, theory
-from sweep_stats import Ratio, Table
-from sweep_vocab import DIAGNOSIS_FIELDS, FEEDS, TOKEN_NOISE, TOKENS_PER_FRAME
+from sweep_stats import Ratio, Table, extras_of
+from sweep_vocab import DIAGNOSIS_FIELDS, FEEDS, TOKEN_NOISE, TOKENS_PER_FRAME, TRACKER_GAMMA
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -49,9 +56,41 @@ def _point(measured: float, predicted: float, *, low=None, high=None, regime=Tru
 
 # ----------------------------------------------------------------------------- small parts
 def test_extras_of_reads_the_named_parts_after_the_twelve_fields():
-    assert lc.extras_of(_cid("phase", "tracker", "none", 1, 0, extras="|gamma=0.25")) == \
+    assert extras_of(_cid("phase", "tracker", "none", 1, 0, extras="|gamma=0.25")) == \
         {"gamma": 0.25}
-    assert lc.extras_of(_cid("main", "tracker", "none", 1, 0)) == {}
+    assert extras_of(_cid("main", "tracker", "none", 1, 0)) == {}
+
+
+def test_the_tracker_default_is_what_the_runs_use():
+    # The memory figure names the default; the runs leave gamma to the package.
+    U0 = manifold.random_point(16, 2, rng=0)
+    assert sweep_law_cells.make_model("tracker", 16, 2, U0, 0).gamma == TRACKER_GAMMA
+
+
+def test_the_memory_figure_names_the_configured_step():
+    import matplotlib.pyplot as plt
+
+    import sweep_law_figures
+
+    t = np.arange(60)
+    mem = {("tracker", None): {"response": 1 - 0.5 ** (t + 1), "memory": 0.5}}
+    fig = sweep_law_figures.memory(mem, SimpleNamespace(memory_step=0.025))
+    try:
+        assert fig.axes[0].get_xlabel() == "frames after a 0.025 rad step of the truth"
+        assert f"its default, {TRACKER_GAMMA:g})" in fig.get_suptitle()
+    finally:
+        plt.close(fig)
+
+
+def test_the_law_figures_import_no_run_logic():
+    code = ("import sys, sweep_law_figures, sweep_law_claims\n"
+            "print(sorted(m for m in ('sweep_cells', 'sweep_plan', 'sweep_law_cells', "
+            "'drift_sweep') if m in sys.modules))")
+    env = {**os.environ, "PYTHONPATH": str(EXPERIMENTS)}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
 
 
 def test_measured_best_window_refines_a_parabola_in_log_k():

@@ -63,7 +63,23 @@ def test_group_key_drops_only_the_seed() -> None:
     ],
 )
 def test_tally(verdicts: list[str], expected: str) -> None:
-    assert sweep_stats.tally(verdicts) == expected
+    assert str(sweep_stats.tally(verdicts)) == expected
+
+
+@pytest.mark.parametrize(
+    ("verdicts", "counts"),
+    [
+        ([], (0, 0, 0)),
+        (["holds", "holds"], (2, 2, 0)),
+        (["holds", "holds (not significant)"], (2, 2, 0)),
+        (["does not hold"] * 3, (0, 3, 0)),
+        (["holds", "does not hold", "holds (not significant)"], (2, 3, 0)),
+        (["holds", "invalid", "invalid"], (0, 3, 2)),
+    ],
+)
+def test_tally_counts_held_total_and_invalid_settings(verdicts: list[str], counts) -> None:
+    t = sweep_stats.tally(verdicts)
+    assert (t.held, t.total, t.invalid) == counts and str(t) == t.text
 
 
 # --------------------------------------------------------------------------------------------
@@ -182,6 +198,55 @@ R = sweep_stats.Ratio
 )
 def test_verdict_boundaries(ratio: sweep_stats.Ratio, below: bool, expected: str) -> None:
     assert ratio.verdict(below=below) == expected
+
+
+@pytest.mark.parametrize(
+    ("ratio", "expected"),
+    [
+        (R(0.4971, 0.4862, 0.5074, 5), "0.497 [0.486, 0.507]"),
+        (R(2.0, 1.5, 3.0, 5), "2.00 [1.50, 3.00]"),  # trailing zeros kept (#.3g)
+        (R(0.8, 0.7, 0.9, 4, failed=1), "0.800 [0.700, 0.900]"),  # failures: fmt's business
+        (R(0.5, math.nan, math.nan, 1), "0.500"),  # one seed: no interval
+        (R(math.nan, math.nan, math.nan, 0), "n/a"),
+        (R(math.inf, 1.0, 2.0, 3), "n/a"),
+    ],
+)
+def test_short_gives_three_significant_digits(ratio: sweep_stats.Ratio, expected: str) -> None:
+    assert ratio.short() == expected
+
+
+@pytest.mark.parametrize(
+    ("ratio", "expected"),
+    [
+        (R(0.8, 0.7, 0.9, 5), True),
+        (R(0.8, 0.7, math.nextafter(1.0, 0.0), 5), True),
+        (R(0.8, 0.7, 1.0, 5), False),  # touching 1 is not excluding it
+        (R(1.2, 1.0, 1.3, 5), False),
+        (R(1.2, math.nextafter(1.0, 2.0), 1.3, 5), True),
+        (R(1.0, 0.9, 1.1, 5), False),
+        (R(0.8, 0.7, 0.9, 1), False),  # one seed: no interval, whatever the bounds say
+        (R(0.8, 0.7, 0.9, 4, failed=1), False),  # failed seeds: nothing is decided
+        (R(0.5, math.nan, math.nan, 2), False),
+    ],
+)
+def test_excludes_one(ratio: sweep_stats.Ratio, expected: bool) -> None:
+    assert ratio.excludes_one() is expected
+
+
+def test_refined_minimum_fits_a_parabola_in_log_k_inside_the_grid() -> None:
+    ks = np.array([1, 2, 4, 8, 16, 32])
+    for k0 in (1.7, 3.0, 11.0, 21.0):
+        values = 1.0 + 0.25 * (np.log(ks) - math.log(k0)) ** 2
+        k, i = sweep_stats.refined_minimum(ks, values)
+        assert i == int(np.argmin(values)) and k == pytest.approx(k0, rel=1e-9)
+    # At either edge: the grid value, unrefined, and its index for the caller to judge.
+    assert sweep_stats.refined_minimum(ks, np.arange(6.0)) == (1.0, 0)
+    assert sweep_stats.refined_minimum(ks, -np.arange(6.0)) == (32.0, 5)
+    # Two equal least values: the vertex halfway between them in log k; a flat curve: the
+    # first grid value (the least value's first occurrence is at the edge).
+    k, i = sweep_stats.refined_minimum(np.array([1, 2, 4, 8]), np.array([2.0, 1.0, 1.0, 3.0]))
+    assert i == 1 and k == pytest.approx(math.sqrt(8.0), rel=1e-12)
+    assert sweep_stats.refined_minimum(np.array([1, 2, 4]), np.array([1.0, 1.0, 1.0])) == (1.0, 0)
 
 
 def test_verdict_defaults_to_below() -> None:
@@ -306,7 +371,7 @@ def test_table_select_first_and_mean() -> None:
 def test_baseline_id_replaces_the_regularizer_and_the_window_only() -> None:
     reg = cell_id("window", "tracker", "static", "iid", "ssr(dot,linear,raw)", 16, 3,
                   extra="period=8.0")
-    assert sweep_stats._baseline_id(reg) == cell_id(
+    assert sweep_stats.baseline_id(reg) == cell_id(
         "window", "tracker", "static", "iid", "none", 1, 3, extra="period=8.0")
 
 

@@ -52,3 +52,10 @@ def test_check_choices_names_the_flag_and_the_first_bad_value(values, message) -
     with pytest.raises(ValueError, match=message):
         sweep_vocab.check_choices("--feeds", values, selfexpr.FEEDS)
     sweep_vocab.check_choices("--feeds", ("raw",), selfexpr.FEEDS)  # a good list passes
+
+
+def test_check_nonempty_words_an_empty_list() -> None:
+    with pytest.raises(ValueError, match=r"^--windows: expected at least one value, got an "
+                                         r"empty list$"):
+        sweep_vocab.check_nonempty("--windows", ())
+    sweep_vocab.check_nonempty("--windows", (2,))  # a list of one value passes
