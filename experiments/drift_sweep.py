@@ -25,14 +25,14 @@ line gives the command that continues the run).
 
 from __future__ import annotations
 
-import os
 import shlex
 import time
 from pathlib import Path
 
 import study_cli
+import study_run
 import sweep_io
-from study_cli import UsageError, floats, ints, strs
+from study_cli import floats, ints, shown, strs
 from sweep_cells import DRIFTS, run_cell
 from sweep_plan import STUDIES, SweepConfig, build_cells, quick_config, validate
 from sweep_vocab import AFFINITIES, COMBINES, FEEDS, LOOPS, REG_NAMES, SCENARIOS
@@ -42,37 +42,29 @@ SCRIPT = "experiments/drift_sweep.py"
 DEFAULT_OUT = "results/drift_sweep"
 #: --quick's own folder, so a smoke run never replaces a full run's results.
 QUICK_OUT = "results/drift_sweep_quick"
-#: What a run writes in --out, in the order a fresh start removes it (config last:
-#: study_cli.clear_outputs).
-OUTPUTS = (sweep_io.RESULTS, sweep_io.CELL_ARRAYS, sweep_io.ARRAYS, "summary.md", "figures",
-           sweep_io.CONFIG)
-
-
-def _csv(values) -> str:
-    return ",".join(str(v) for v in values)
 
 
 #: The axis flags: (flag, type, help). Each maps to the SweepConfig field of the same name
 #: (dashes as underscores); its default comes from SweepConfig, or quick_config with --quick.
 AXES: tuple[study_cli.Axis, ...] = (
-    ("--studies", strs, f"studies to run, from {_csv(STUDIES)}"),
-    ("--loops", strs, f"open loop and closed loops, from {_csv(LOOPS)}"),
+    ("--studies", strs, f"studies to run, from {shown(STUDIES)}"),
+    ("--loops", strs, f"open loop and closed loops, from {shown(LOOPS)}"),
     ("--scenarios", strs,
      f"scenarios of the window study (static, smooth, segments); 'loop' and 'sparse' switch "
-     f"on their studies; from {_csv(SCENARIOS)}"),
+     f"on their studies; from {shown(SCENARIOS)}"),
     ("--main-scenarios", strs, "scenarios of the main study, from static, smooth, segments"),
-    ("--drifts", strs, f"drift injectors of the main study, from {_csv(DRIFTS)}"),
+    ("--drifts", strs, f"drift injectors of the main study, from {shown(DRIFTS)}"),
     ("--level", float,
      "drift level of the main, window, sparse, loop and long studies (the i.i.d. sigma per "
      "tangent coordinate, in radians; the other injectors are scaled from it)"),
     ("--levels", floats, "drift levels of the levels study"),
     ("--windows", ints, "SSR windows k (states, current included) of the window study"),
     ("--main-window", int, "SSR window of the main, levels, sparse and long studies"),
-    ("--regularizers", strs, f"regularizer families, from {_csv(REG_NAMES)}"),
+    ("--regularizers", strs, f"regularizer families, from {shown(REG_NAMES)}"),
     ("--alphas", floats, "FuseAlpha alphas of the main study"),
-    ("--affinities", strs, f"SSR affinity kinds of the main study, from {_csv(AFFINITIES)}"),
-    ("--combines", strs, f"SSR combine modes of the main study, from {_csv(COMBINES)}"),
-    ("--feeds", strs, f"what the SSR window keeps in the main study, from {_csv(FEEDS)}"),
+    ("--affinities", strs, f"SSR affinity kinds of the main study, from {shown(AFFINITIES)}"),
+    ("--combines", strs, f"SSR combine modes of the main study, from {shown(COMBINES)}"),
+    ("--feeds", strs, f"what the SSR window keeps in the main study, from {shown(FEEDS)}"),
     ("--seeds", int, "seeds per setting (a setting and a seed make one run)"),
     ("--seed", int,
      "the first seed: the runs use seeds SEED to SEED + seeds - 1, so another base (e.g. 100) "
@@ -142,12 +134,6 @@ def resume_command(cfg: SweepConfig, out: Path) -> str:
     return shlex.join(words + study_cli.axis_words(cfg, base, AXES))
 
 
-def _check_folder(cfg: SweepConfig, out: Path, resume: bool, overwrite: bool) -> str:
-    return study_cli.check_folder(out, cfg, load=SweepConfig.from_json, resume=resume,
-                                  overwrite=overwrite, outputs=OUTPUTS,
-                                  config_name=sweep_io.CONFIG)
-
-
 def run_sweep(cfg: SweepConfig, out: Path, *, jobs: int = 1, resume: bool = False,
               overwrite: bool = False, quiet: bool = False, figures: bool = True) -> Path:
     """Run (or resume) the sweep of ``cfg`` into ``out``; returns the summary path.
@@ -161,49 +147,21 @@ def run_sweep(cfg: SweepConfig, out: Path, *, jobs: int = 1, resume: bool = Fals
         On Ctrl-C, once the workers are stopped; every whole row is kept, and
         the message holds the command that continues the run.
     """
+    folder = dict(load=SweepConfig.from_json, resume=resume, overwrite=overwrite)
     with study_cli.usage_errors():
         validate(cfg)
-        if jobs < 0:
-            raise ValueError(f"--jobs: expected an integer >= 0, got {jobs}")
+        n_jobs = study_run.jobs_count(jobs)
         cells = build_cells(cfg)
         if not cells:
             raise ValueError("the configuration selects no run (check --studies and the axes)")
-        _check_folder(cfg, out, resume, overwrite)  # early, so a refusal creates nothing
+        study_run.check_folder(out, cfg, **folder)  # early, so a refusal creates nothing
+    resume_cmd = resume_command(cfg, out)
     with study_cli.FolderLock(out):
-        total = len(cells)
-        with study_cli.usage_errors():
-            # Again under the lock: another run may have written the folder meanwhile.
-            state = _check_folder(cfg, out, resume, overwrite)
-            if state == "replace" or (state == "same" and not resume):
-                study_cli.clear_outputs(out, OUTPUTS)
-            elif resume and (out / sweep_io.CONFIG).read_text(encoding="utf-8") != cfg.to_json():
-                # The same configuration written by an earlier version (a field added
-                # since, at its old value): rewrite it as today's form.
-                sweep_io.write_config(out, cfg.to_json())
-            done = sweep_io.prepare_out(out, cfg.to_json(), resume)
-        kept = {c.cell_id: c.keep for c in cells if c.keep}
-        # A row whose arrays are stored nowhere (a folder written before the cells kept
-        # arrays) is run again: the cell is a pure function, so its row comes back the same.
-        done -= set(kept) - sweep_io.cells_with_arrays(out, kept)
-        todo = [c for c in cells if c.cell_id not in done]
-        n_jobs = (os.cpu_count() or 1) if jobs == 0 else jobs
-        csv_path = out / sweep_io.RESULTS
-        with study_cli.Progress(total, done=total - len(todo), quiet=quiet,
-                                prog=PROG) as progress:
-            try:
-                with sweep_io.row_writer(out) as write:
-                    study_cli.run_pool(run_cell, todo, write, jobs=n_jobs, progress=progress)
-                sweep_io.canonicalize(csv_path, [c.cell_id for c in cells])
-                sweep_io.finalize_arrays(out, kept)
-            except KeyboardInterrupt:
-                progress.close()
-                raise study_cli.Interrupted(progress.done, total,
-                                            resume_command(cfg, out)) from None
-        try:
-            return _report(cfg, out, figures)
-        except KeyboardInterrupt:
-            # Every row is in place: what is left is the report, which --resume remakes.
-            raise study_cli.Interrupted(total, total, resume_command(cfg, out)) from None
+        done = study_run.open_run(out, cfg, schema=sweep_io.SWEEP, **folder)
+        study_run.run_cells(run_cell, cells, out, done, schema=sweep_io.SWEEP, jobs=n_jobs,
+                            quiet=quiet, prog=PROG, resume_cmd=resume_cmd)
+        return study_run.finish(out, cells, schema=sweep_io.SWEEP, resume_cmd=resume_cmd,
+                                report=lambda: _report(cfg, out, figures))
 
 
 def report_only(out: Path, *, figures: bool = True) -> Path:
@@ -213,34 +171,15 @@ def report_only(out: Path, *, figures: bool = True) -> Path:
 
     Raises
     ------
-    ValueError
+    study_cli.UsageError
         ``out`` has no configuration, or lacks rows or arrays of it (the
         message says what, and the command that finishes the run); nothing is
-        written then. Also a :class:`study_cli.UsageError` if another run holds
-        ``out``.
+        written then. Also if another run holds ``out``.
     """
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: expected a directory, got an existing file {out}")
-    cfg_path = out / sweep_io.CONFIG
-    if not cfg_path.is_file():
-        raise UsageError(
-            f"--report-only: expected {cfg_path} from a run, found none; run the sweep "
-            f"first: {shlex.join(['python', SCRIPT, '--out', str(out)])}"
-        )
-    with study_cli.FolderLock(out):
-        try:
-            cfg = SweepConfig.from_json(cfg_path.read_text(encoding="utf-8"))
-            validate(cfg)
-        except (ValueError, TypeError) as exc:
-            raise UsageError(f"--report-only: {cfg_path} is not a configuration of this "
-                             f"sweep ({exc})") from None
-        cells = build_cells(cfg)
-        try:
-            sweep_io.check_finished(out, [c.cell_id for c in cells],
-                                    {c.cell_id: c.keep for c in cells if c.keep})
-        except sweep_io.IncompleteError as exc:
-            raise UsageError(f"--report-only: {exc}; finish it with: "
-                             f"{resume_command(cfg, out)}") from None
+    with study_run.finished_run(out, load=SweepConfig.from_json, validate=validate,
+                                study="sweep", script=SCRIPT) as cfg:
+        study_run.require_finished(out, lambda: build_cells(cfg), schema=sweep_io.SWEEP,
+                                   finish_cmd=resume_command(cfg, out))
         return _report(cfg, out, figures)
 
 
@@ -277,16 +216,10 @@ def _main(argv: list[str] | None) -> int:
 
 
 def terminal_summary(summary: Path) -> list[str]:
-    """What the terminal shows of a finished run: one line per claim and the summary's path.
-
-    The lines are summary.md's verdicts section (each under 100 characters);
-    the full tables stay in the file.
-    """
+    """What the terminal shows of a finished run: one line per claim and the summary's path."""
     from sweep_report import VERDICTS
 
-    text = summary.read_text(encoding="utf-8")
-    block = text.split(f"\n## {VERDICTS}\n", 1)[1].split("```")[1]
-    return [*block.strip("\n").splitlines(), "", f"all tables and figures: {summary}"]
+    return study_run.terminal_summary(summary, VERDICTS)
 
 
 if __name__ == "__main__":

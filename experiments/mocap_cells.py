@@ -24,17 +24,15 @@ docs/real_motion.md says what each regularizer acts on and what the rows mean.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 
 import study_cli
 import sweep_io
 from grassmann_ssr import manifold, mocap, selfexpr, theory, toy_recurrent
+from sweep_vocab import check_choices
 
 __all__ = [
     "CONDITIONS",
@@ -47,7 +45,6 @@ __all__ = [
     "MocapConfig",
     "best_lams",
     "compare_cells",
-    "file_digest",
     "quick_config",
     "run_cell",
     "shape_errors",
@@ -110,7 +107,7 @@ class MocapConfig:
 
     def to_json(self) -> str:
         """The configuration as ``config.json`` records it."""
-        return json.dumps(asdict(self), sort_keys=True, indent=1)
+        return study_cli.config_to_json(self)
 
     @classmethod
     def from_json(cls, text: str) -> MocapConfig:
@@ -133,15 +130,9 @@ def quick_config(sequences: tuple[str, ...], digests: tuple[str, ...]) -> MocapC
 
 def validate(cfg: MocapConfig) -> None:
     """Reject a bad configuration before any work (messages name the flag)."""
-    for flag, values, valid in (("--conditions", cfg.conditions, tuple(CONDITIONS)),
-                                ("--regularizers", cfg.regularizers,
-                                 tuple(r for r in REGULARIZERS if r != "none"))):
-        if not values:
-            raise ValueError(f"{flag}: expected at least one value, got an empty list")
-        for v in values:
-            if v not in valid:
-                raise ValueError(f"{flag}: expected one of "
-                                 f"{', '.join(repr(x) for x in valid)}, got {v!r}")
+    check_choices("--conditions", cfg.conditions, tuple(CONDITIONS))
+    check_choices("--regularizers", cfg.regularizers,
+                  tuple(r for r in REGULARIZERS if r != "none"))
     if not cfg.lams or any(not 0.0 < lam < 1.0 for lam in cfg.lams):
         raise ValueError(f"--lams: expected values in (0, 1), got {list(cfg.lams)}")
     if not cfg.windows or any(k < 2 for k in cfg.windows):
@@ -341,8 +332,3 @@ DIAGNOSIS_FIELDS = ("speed", "noise", "memory", "identifiable")
 def _diagnosis(stream: np.ndarray) -> np.ndarray:
     d = theory.diagnose(stream, n_boot=0)
     return np.array([d.speed, d.noise, d.memory, float(d.identifiable)])
-
-
-def file_digest(path: str | Path) -> str:
-    """The sha256 of a data file (recorded in the configuration: same bytes in, same out)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -36,6 +36,7 @@ from mocap_cells import (
     best_lams,
     under_smoothed,
 )
+from sweep_io import md_table
 from sweep_stats import Ratio, paired_ratio
 
 __all__ = ["Agreement", "Comparison", "Setting", "agreement", "comparisons",
@@ -128,10 +129,13 @@ def _pair(cells: Sequence[dict], base: Mapping[int, dict], col: str) -> Ratio:
     return dataclasses.replace(paired_ratio(vals, ref), failed=failed)
 
 
-def comparisons(rows: Sequence[dict],
-                arrays: Mapping[str, Mapping[str, np.ndarray]]) -> list[Comparison]:
-    """Every compare-phase setting with its two ratios, its 3D-error ratio and its prediction."""
-    best = best_lams(rows)
+def comparisons(rows: Sequence[dict], arrays: Mapping[str, Mapping[str, np.ndarray]],
+                best: Mapping[tuple[str, str], float] | None = None) -> list[Comparison]:
+    """Every compare-phase setting with its two ratios, its 3D-error ratio and its prediction.
+
+    ``best`` is :func:`mocap_cells.best_lams` of ``rows``, computed here if not given.
+    """
+    best = best_lams(rows) if best is None else best
     none: dict[tuple, dict[int, dict]] = defaultdict(dict)
     for r in rows:
         if r["phase"] == "tune" and r["regularizer"] == "none":
@@ -245,7 +249,7 @@ def verdict_lines(comps: Sequence[Comparison]) -> list[str]:
     best = min((s.ssr_vs_tuned for s in sets if s.ssr_vs_tuned is not None),
                key=lambda c: _order(c.to_tuned), default=None)
     if best is not None:
-        lines.append(f"SSR's best / tuned model: {_fmt(best.to_tuned)} "
+        lines.append(f"SSR's best / tuned model: {best.to_tuned.fmt()} "
                      f"({best.sequence} {best.condition}, {_where(best)})")
     for attr, source in PREDICTIONS:
         a = agreement(comps, attr)
@@ -283,21 +287,12 @@ def agreement(comps: Sequence[Comparison], attr: str,
 
 def _setting_row(s: Setting) -> list[str]:
     def cell(c: Comparison | None, attr: str) -> list[str]:
-        return ["n/a", ""] if c is None else [_fmt(getattr(c, attr)), _where(c)]
+        return ["n/a", ""] if c is None else [getattr(c, attr).fmt(), _where(c)]
 
     under = (cell(s.ssr_vs_under, "to_same") if s.lam_under != s.lam_best
              else ["n/a (no shorter lam)", ""])
     return [s.sequence, s.condition, f"{s.lam_best:g}", *cell(s.ssr_vs_tuned, "to_tuned"),
             f"{s.lam_under:g}", *under, cell(s.fuse_vs_tuned, "to_tuned")[0]]
-
-
-def _md(header: list[str], body: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in body])
-
-
-def _fmt(r: Ratio) -> str:
-    return r.fmt()
 
 
 def _f(x: float, spec: str = ".3g") -> str:
@@ -308,8 +303,8 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
     """Write ``out/summary.md`` (and the figures) from the folder's results; its path."""
     rows = sweep_io.read_rows(out / sweep_io.RESULTS, SCHEMA)
     arrays = sweep_io.read_arrays(out)
-    comps = comparisons(rows, arrays)
     best = best_lams(rows)
+    comps = comparisons(rows, arrays, best)
     made = _figures(rows, arrays, best, cfg, out / "figures") if figures else []
     tune = defaultdict(list)
     for r in rows:
@@ -331,7 +326,7 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
         "Each SSR variant and window at the best and the under-smoothed lam; shown is the "
         "one with the least ratio (a minimum over several ratios: read its interval as that "
         "row's, not as a test of the family).", "",
-        _md(["sequence", "condition", "best lam", "SSR's best / tuned model", "that SSR",
+        md_table(["sequence", "condition", "best lam", "SSR's best / tuned model", "that SSR",
              "under-smoothed lam", "SSR's best / model at that lam", "that SSR",
              "FuseAlpha(0.5) / tuned model"],
             [_setting_row(s) for s in settings(comps)]), "",
@@ -340,36 +335,30 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
         "diagnostic could tell). Sign right: the prediction and the measured MSD ratio on the "
         "same side of 1. Factor: the median of max(predicted / measured, measured / "
         "predicted).", "",
-        _md(["condition", *[f"{h} ({src})" for _, src in PREDICTIONS
+        md_table(["condition", *[f"{h} ({src})" for _, src in PREDICTIONS
                             for h in ("rows", "sign right", "factor")]],
             [[cond, *[x for attr, _ in PREDICTIONS
                       for a in [agreement(comps, attr, cond)]
                       for x in (str(a.rows), str(a.sign_right), _f(a.factor, ".2f"))]]
              for cond in cfg.conditions]), "",
         "## The model alone: mean deviation against lam", "",
-        _md(["sequence", "condition", *[f"lam {x:g}" for x in cfg.lams], "best lam",
+        md_table(["sequence", "condition", *[f"lam {x:g}" for x in cfg.lams], "best lam",
              "under-smoothed lam"],
             [[seq, cond, *[_f(float(np.mean([r["dev_mean"] for r in tune[(seq, cond, lam)]])),
                               ".4f") for lam in cfg.lams],
               f"{best[(seq, cond)]:g}", f"{under_smoothed(best[(seq, cond)], cfg.lams):g}"]
              for seq in cfg.sequences for cond in cfg.conditions]), "",
         "## Each regularizer against the model alone", "",
-        _md(["sequence", "condition", "lam", "regularizer", "k", "to none, same lam",
+        md_table(["sequence", "condition", "lam", "regularizer", "k", "to none, same lam",
              "to the tuned model (best lam)", "3D error, to none", "MSD ratio measured",
              "predicted (truth)", "predicted (stream)"],
             [[c.sequence, c.condition, f"{c.lam:g} ({c.which})", c.reg,
-              "" if REGULARIZERS[c.reg][0] == "fuse" else str(c.window), _fmt(c.to_same),
-              _fmt(c.to_tuned), _fmt(c.shape_ratio), _f(c.measured_msd), _f(c.predicted_truth),
+              "" if REGULARIZERS[c.reg][0] == "fuse" else str(c.window), c.to_same.fmt(),
+              c.to_tuned.fmt(), c.shape_ratio.fmt(), _f(c.measured_msd), _f(c.predicted_truth),
               _f(c.predicted_stream)]
              for c in comps]), "",
     ]
-    if made:
-        parts += ["## Figures", "", *[f"![{m}](figures/{m})" for m in made], ""]
-    path = out / "summary.md"
-    tmp = out / ".summary.md.tmp"
-    tmp.write_text("\n".join(parts), encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return sweep_io.write_summary(out, parts, made)
 
 
 def _figures(rows: Sequence[dict], arrays, best, cfg: MocapConfig, figdir: Path) -> list[str]:

@@ -31,36 +31,31 @@ from pathlib import Path
 
 import mocap_cells
 import study_cli
+import study_run
 import sweep_io
 from grassmann_ssr import mocap
 from mocap_cells import CONDITIONS, REGULARIZERS, SCHEMA, MocapCell, MocapConfig
-from study_cli import UsageError, floats, ints, strs
+from study_cli import UsageError, floats, ints, shown, strs
 
 PROG = "mocap_study.py"
 SCRIPT = "experiments/mocap_study.py"
 DEFAULT_OUT = "results/mocap_study"
 QUICK_OUT = "results/mocap_study_quick"
-OUTPUTS = (sweep_io.RESULTS, sweep_io.CELL_ARRAYS, sweep_io.ARRAYS, "summary.md", "figures",
-           sweep_io.CONFIG)
 #: The environment variable that names the default data folder.
 DATA_ENV = "GRASSMANN_SSR_NRSFM"
 #: Where the default data lie when the variable is not set: beside the repository.
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "nrsfm"
 
 
-def _csv(values) -> str:
-    return ",".join(str(v) for v in values)
-
-
 #: The axis flags: (flag, type, help); each maps to the MocapConfig field of its name.
 AXES: tuple[study_cli.Axis, ...] = (
     ("--conditions", strs,
      f"conditions of each sequence (noise relative to the views' RMS, outlier frames), "
-     f"from {_csv(CONDITIONS)}"),
+     f"from {shown(tuple(CONDITIONS))}"),
     ("--lams", floats, "memories lam of the model (the tune grid), in (0, 1)"),
     ("--windows", ints, "SSR windows k of the compare phase"),
-    ("--regularizers", strs,
-     f"regularizers of the compare phase, from {_csv(r for r in REGULARIZERS if r != 'none')}"),
+    ("--regularizers", strs, "regularizers of the compare phase, from "
+     + shown(tuple(r for r in REGULARIZERS if r != "none"))),
     ("--seeds", int, "seeds per noisy condition (a clean sequence has one run)"),
     ("--burn", int, "burn-in: frames left out of the averages"),
     ("--frames", int, "the first FRAMES frames of each sequence only (0: all)"),
@@ -186,13 +181,8 @@ def resume_command(cfg: MocapConfig, out: Path, files: list[Path]) -> str:
     return shlex.join(words + study_cli.axis_words(cfg, base, AXES))
 
 
-def _check_folder(cfg: MocapConfig, out: Path, resume: bool, overwrite: bool) -> str:
-    return study_cli.check_folder(out, cfg, load=MocapConfig.from_json, resume=resume,
-                                  overwrite=overwrite, outputs=OUTPUTS,
-                                  config_name=sweep_io.CONFIG)
-
-
-def _finished_tune_rows(out: Path) -> list[dict]:
+def _tune_rows(out: Path) -> list[dict]:
+    """The whole rows of the tune phase in ``out`` (a partial last line is not a row)."""
     return [r for r in sweep_io.read_rows(out / sweep_io.RESULTS, SCHEMA) if r["phase"] == "tune"]
 
 
@@ -208,84 +198,45 @@ def run_study(cfg: MocapConfig, files: list[Path], out: Path, *, jobs: int = 1,
     study_cli.Interrupted
         On Ctrl-C; every whole row is kept and the message says how to continue.
     """
+    folder = dict(load=MocapConfig.from_json, resume=resume, overwrite=overwrite)
     with study_cli.usage_errors():
         mocap_cells.validate(cfg)
-        if jobs < 0:
-            raise ValueError(f"--jobs: expected an integer >= 0, got {jobs}")
-        _check_folder(cfg, out, resume, overwrite)
+        n_jobs = study_run.jobs_count(jobs)
+        study_run.check_folder(out, cfg, **folder)
     paths = [str(f) for f in files]
     resume_cmd = resume_command(cfg, out, files)
     with study_cli.FolderLock(out):
-        with study_cli.usage_errors():
-            state = _check_folder(cfg, out, resume, overwrite)
-            if state == "replace" or (state == "same" and not resume):
-                study_cli.clear_outputs(out, OUTPUTS)
-            done = sweep_io.prepare_out(out, cfg.to_json(), resume, SCHEMA)
-        n_jobs = (os.cpu_count() or 1) if jobs == 0 else jobs
+        done = study_run.open_run(out, cfg, schema=SCHEMA, **folder)
+        phases = dict(schema=SCHEMA, jobs=n_jobs, quiet=quiet, prog=PROG, resume_cmd=resume_cmd)
         tune = mocap_cells.tune_cells(cfg, paths)
-        _run_phase(tune, out, done, n_jobs, quiet, "tune", resume_cmd)
-        best = mocap_cells.best_lams(_finished_tune_rows(out))
-        compare = mocap_cells.compare_cells(cfg, paths, best)
-        _run_phase(compare, out, done, n_jobs, quiet, "compare", resume_cmd)
-        cells = tune + compare
-        kept = {c.cell_id: c.keep for c in cells if c.keep}
-        sweep_io.canonicalize(out / sweep_io.RESULTS, [c.cell_id for c in cells], SCHEMA)
-        sweep_io.finalize_arrays(out, kept)
-        try:
-            return _report(cfg, out, figures)
-        except KeyboardInterrupt:
-            raise study_cli.Interrupted(len(cells), len(cells), resume_cmd) from None
-
-
-def _run_phase(cells: list[MocapCell], out: Path, done: set[str], jobs: int, quiet: bool,
-               phase: str, resume_cmd: str) -> None:
-    """Run the cells of one phase not yet done, each row written as it comes."""
-    kept = {c.cell_id: c.keep for c in cells if c.keep}
-    # A row whose arrays are lost is run again: a cell is a pure function of itself.
-    have = done - (set(kept) - sweep_io.cells_with_arrays(out, kept))
-    todo = [c for c in cells if c.cell_id not in have]
-    with study_cli.Progress(len(cells), done=len(cells) - len(todo), quiet=quiet,
-                            unit=f"{phase} run", prog=PROG) as progress:
-        try:
-            with sweep_io.row_writer(out, SCHEMA) as write:
-                study_cli.run_pool(mocap_cells.run_cell, todo, write, jobs=jobs,
-                                   progress=progress)
-        except KeyboardInterrupt:
-            progress.close()
-            raise study_cli.Interrupted(progress.done, len(cells), resume_cmd,
-                                        unit=f"{phase} run") from None
+        study_run.run_cells(mocap_cells.run_cell, tune, out, done, unit="tune run", **phases)
+        # The second phase's plan depends on the first one's rows: the best lam of each
+        # sequence and condition.
+        compare = mocap_cells.compare_cells(cfg, paths, mocap_cells.best_lams(_tune_rows(out)))
+        study_run.run_cells(mocap_cells.run_cell, compare, out, done, unit="compare run",
+                            **phases)
+        return study_run.finish(out, tune + compare, schema=SCHEMA, resume_cmd=resume_cmd,
+                                report=lambda: _report(cfg, out, figures))
 
 
 def report_only(out: Path, *, figures: bool = True) -> Path:
     """Remake the summary (and figures) of the finished run in ``out`` from its files."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out: expected a directory, got an existing file {out}")
-    cfg_path = out / sweep_io.CONFIG
-    if not cfg_path.is_file():
-        raise UsageError(f"--report-only: expected {cfg_path} from a run, found none; run "
-                         f"the study first: {shlex.join(['python', SCRIPT, '--out', str(out)])}")
-    with study_cli.FolderLock(out):
-        try:
-            cfg = MocapConfig.from_json(cfg_path.read_text(encoding="utf-8"))
-            mocap_cells.validate(cfg)
-        except (ValueError, TypeError) as exc:
-            raise UsageError(f"--report-only: {cfg_path} is not a configuration of this "
-                             f"study ({exc})") from None
-        again = f"python {SCRIPT} --out {shlex.quote(str(out))} --resume (with its --data)"
+    with study_run.finished_run(out, load=MocapConfig.from_json, validate=mocap_cells.validate,
+                                study="study", script=SCRIPT) as cfg:
         paths = [""] * len(cfg.sequences)  # the report reads no data
-        tune = mocap_cells.tune_cells(cfg, paths)
-        try:
+
+        def plan() -> list[MocapCell]:
             # The tune rows first: they decide which compare runs the plan holds.
-            rows = _finished_tune_rows(out) if (out / sweep_io.RESULTS).is_file() else []
+            tune = mocap_cells.tune_cells(cfg, paths)
+            rows = _tune_rows(out) if (out / sweep_io.RESULTS).is_file() else []
             missing = len({c.cell_id for c in tune} - {r["cell_id"] for r in rows})
             if missing:
                 raise sweep_io.IncompleteError(f"{out} lacks {missing} rows of the tune phase")
-            best = mocap_cells.best_lams(rows)
-            cells = tune + mocap_cells.compare_cells(cfg, paths, best)
-            sweep_io.check_finished(out, [c.cell_id for c in cells],
-                                    {c.cell_id: c.keep for c in cells if c.keep}, SCHEMA)
-        except sweep_io.IncompleteError as exc:
-            raise UsageError(f"--report-only: {exc}; finish it with: {again}") from None
+            return tune + mocap_cells.compare_cells(cfg, paths, mocap_cells.best_lams(rows))
+
+        study_run.require_finished(
+            out, plan, schema=SCHEMA,
+            finish_cmd=f"python {SCRIPT} --out {shlex.quote(str(out))} --resume (with its --data)")
         return _report(cfg, out, figures)
 
 
@@ -299,9 +250,7 @@ def terminal_summary(summary: Path) -> list[str]:
     """The verdict lines of a finished run's summary, and its path."""
     from mocap_report import VERDICTS
 
-    text = summary.read_text(encoding="utf-8")
-    block = text.split(f"\n## {VERDICTS}\n", 1)[1].split("```")[1]
-    return [*block.strip("\n").splitlines(), "", f"all tables and figures: {summary}"]
+    return study_run.terminal_summary(summary, VERDICTS)
 
 
 def main(argv: list[str] | None = None) -> int:

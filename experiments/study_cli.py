@@ -30,7 +30,8 @@ pieces and supplies its own configuration, runs, row function and report:
     The exit codes: 0 done, 2 usage error or refused folder (before any work),
     130 interrupted (the line says how to continue).
 
-A study's ``main`` then reads (see ``drift_sweep.py`` for the whole of it)::
+A study's ``main`` then reads (see ``drift_sweep.py`` for the whole of it; the
+run in its folder, resume and ``--report-only`` included, is ``study_run``)::
 
     def main(argv=None) -> int:
         return study_cli.run_main("my_study.py", lambda: _main(argv))
@@ -39,18 +40,13 @@ A study's ``main`` then reads (see ``drift_sweep.py`` for the whole of it)::
         args = parser().parse_args(argv)               # UsageError: exit 2
         with study_cli.usage_errors():                 # ValueError: exit 2
             out = study_cli.check_out(args.out)
-            cfg, runs = my_config(args), my_runs(args)
-            study_cli.check_folder(out, cfg, load=MyConfig.from_json, resume=args.resume,
-                                   overwrite=args.overwrite, outputs=OUTPUTS)
+            cfg, cells = my_config(args), my_cells(args)
+            study_run.check_folder(out, cfg, load=MyConfig.from_json, resume=args.resume,
+                                   overwrite=args.overwrite)
         with study_cli.FolderLock(out):
-            ...                                        # check again, start or resume the files
-            with study_cli.Progress(len(runs), done=len(done), quiet=args.quiet,
-                                    prog="my_study.py") as progress:
-                try:
-                    study_cli.run_pool(run_one, todo, write_row, jobs=2, progress=progress)
-                except KeyboardInterrupt:
-                    raise study_cli.Interrupted(progress.done, len(runs), resume_cmd) from None
-            ...                                        # the report, from the folder
+            done = study_run.open_run(out, cfg, ...)   # check again, start or resume
+            study_run.run_cells(run_one, cells, out, done, ...)   # Ctrl-C: exit 130
+            study_run.finish(out, cells, ..., report=lambda: my_report(out))
         return 0
 """
 
@@ -74,6 +70,8 @@ from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
 from threadpoolctl import threadpool_limits
+
+from sweep_io import CONFIG
 
 __all__ = [
     "LOCK_NAME",
@@ -266,9 +264,10 @@ def add_axes(p: argparse.ArgumentParser, axes: Sequence[Axis], default: Any,
     """
     for flag, kind, text in axes:
         f = field_of(flag)
-        p.add_argument(flag, dest=f, type=kind, default=None,
-                       help=f"{text} (default: {shown(getattr(default, f))}; with --quick: "
-                            f"{shown(getattr(quick, f))})")
+        words = (f"{text} (default: {shown(getattr(default, f))}; with --quick: "
+                 f"{shown(getattr(quick, f))})")
+        # argparse %-formats a help text: a value such as "noise 1%" must be escaped.
+        p.add_argument(flag, dest=f, type=kind, default=None, help=words.replace("%", "%%"))
 
 
 def given_axes(args: argparse.Namespace, axes: Sequence[Axis]) -> dict[str, Any]:
@@ -297,6 +296,15 @@ def refuse_run_flags(args: argparse.Namespace, axes: Sequence[Axis],
     if given:
         raise ValueError(f"--report-only: takes the configuration from --out's config.json; "
                          f"drop {', '.join(given)}")
+
+
+def config_to_json(config: Any) -> str:
+    """A configuration dataclass as ``config.json`` records it: sorted keys, lists for tuples.
+
+    The bytes are stable (a resume compares them), so this is the one place
+    that writes a configuration's text.
+    """
+    return json.dumps(dataclasses.asdict(config), sort_keys=True, indent=1)
 
 
 def config_from_json(cls: type[T], text: str, *, what: str,
@@ -377,8 +385,7 @@ def _listing(names: Sequence[str], most: int = 6) -> str:
 
 
 def check_folder(out: Path, config: Any, *, load: Callable[[str], Any], resume: bool,
-                 overwrite: bool, outputs: Sequence[str], config_name: str = "config.json",
-                 flag: str = "--out") -> str:
+                 overwrite: bool, outputs: Sequence[str], flag: str = "--out") -> str:
     """Whether ``out`` may take a run of ``config``; reads only.
 
     ``load`` reads a configuration file's text back into the type of
@@ -409,10 +416,10 @@ def check_folder(out: Path, config: Any, *, load: Callable[[str], Any], resume: 
                          "continues the run in --out, --overwrite replaces it)")
     entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     entries = [e for e in entries if e != LOCK_NAME]
-    cfg_path = out / config_name
+    cfg_path = out / CONFIG
     if not entries:
         if resume:
-            raise UsageError(f"--resume: expected {config_name} from an earlier run in {out}, "
+            raise UsageError(f"--resume: expected {CONFIG} from an earlier run in {out}, "
                              f"found none; run without --resume")
         return "new"
     old = None
@@ -425,7 +432,7 @@ def check_folder(out: Path, config: Any, *, load: Callable[[str], Any], resume: 
         return "same"
     if resume:
         if old is None:
-            raise UsageError(f"--resume: expected {config_name} from an earlier run in {out}, "
+            raise UsageError(f"--resume: expected {CONFIG} from an earlier run in {out}, "
                              f"found none; run without --resume")
         raise UsageError(
             f"--resume: {out} holds a run of a different configuration (differs in: "

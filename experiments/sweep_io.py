@@ -226,9 +226,12 @@ def row_writer(out: Path, schema: Schema = SWEEP) -> Iterator[Callable[[tuple[di
 
 
 def read_rows(csv_path: Path, schema: Schema = SWEEP) -> list[dict]:
-    """Rows of a results file, numeric columns as float."""
-    with open(csv_path, encoding="utf-8", newline="") as f:
-        rows = list(csv.DictReader(f))
+    """The whole rows of a results file, numeric columns as float.
+
+    A trailing partial line (a run killed mid-write) is not a row; reads only.
+    """
+    text = _whole_lines(csv_path.read_bytes()).decode("utf-8")
+    rows = list(csv.DictReader(io.StringIO(text, newline="")))
     for row in rows:
         for k in schema.numeric:
             row[k] = float(row[k])
@@ -252,6 +255,31 @@ def canonicalize(csv_path: Path, order: list[str], schema: Schema = SWEEP) -> No
         for c in order:
             f.write(body[c])
     os.replace(tmp, csv_path)
+
+
+# --------------------------------------------------------------------------- summary.md
+
+
+def md_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    """A Markdown table: the header row, the rule, one line per row of ``body``."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in body])
+
+
+def write_summary(out: Path, parts: Sequence[str], figures: Sequence[str]) -> Path:
+    """Write ``out/summary.md`` whole (a temporary file renamed over it); its path.
+
+    ``parts`` are its lines; ``figures`` (file names in ``out/figures``), when
+    there are any, are linked from a closing "Figures" section.
+    """
+    lines = list(parts)
+    if figures:
+        lines += ["## Figures", "", *[f"![{m}](figures/{m})" for m in figures], ""]
+    path = out / "summary.md"
+    tmp = out / ".summary.md.tmp"
+    tmp.write_text("\n".join(lines), encoding="utf-8")
+    tmp.replace(path)
+    return path
 
 
 # --------------------------------------------------------------------------- arrays

@@ -11,13 +11,13 @@ The statistics are those of :mod:`sweep_stats`.
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import study_cli
 import sweep_io
 from sweep_claims import Claim, claim1, claim2, claim3, claim4, claim5, claim6, kstar_data
+from sweep_io import md_table
 from sweep_law_claims import claim7, claim8, diagnostic_data, memories, phase_data
 from sweep_stats import Table, group_key
 
@@ -30,22 +30,6 @@ __all__ = ["VERDICTS", "compact_verdict", "main_table", "verdict_lines", "write_
 VERDICTS = "Verdicts"
 #: The most characters a line of that section may have.
 LINE_MAX = 99
-
-# The phrases of sweep_stats.tally, read back to count the settings a verdict covers.
-_TALLIES = (
-    (re.compile(r"holds \(all (\d+) settings"), lambda m: (int(m[1]), int(m[1]), 0)),
-    (re.compile(r"holds in all (\d+) settings"), lambda m: (int(m[1]), int(m[1]), 0)),
-    (re.compile(r"does not hold \(0 of (\d+) settings"), lambda m: (0, int(m[1]), 0)),
-    (re.compile(r"partly: holds in (\d+) of (\d+) settings"),
-     lambda m: (int(m[1]), int(m[2]), 0)),
-    (re.compile(r"invalid: (\d+) of (\d+) settings"), lambda m: (0, int(m[2]), int(m[1]))),
-)
-
-
-def _md_table(header: list[str], body: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(row) + " |" for row in body]
-    return "\n".join(lines)
 
 
 def _f(x: float, digits: int = 4) -> str:
@@ -69,32 +53,32 @@ def main_table(tab: Table) -> str:
     header = ["loop", "scenario", "drift", "regularizer", "mean dev", "median dev",
               "final dev", "ratio to none [95% CI]", "recon err", "eff. window",
               "dist. uniform", "dist. identity", "lag (frames)"]
-    return _md_table(header, body)
+    return md_table(header, body)
 
 
-def compact_verdict(verdict: str) -> str:
+def compact_verdict(claim: Claim) -> str:
     """A claim's verdict in a few words: ``holds (6/6)``, ``partly (13/15)``, ``invalid (1/24)``.
 
-    Sums the settings of every tally in ``verdict`` (a claim judged per
-    variant has one per variant); a verdict with no tally keeps its first words
-    (``holds``, ``does not hold``, ``not measured``).
+    Sums the settings of every tally of the claim (``claim.tallies``: a claim
+    judged per variant has one per variant); a claim with no tally of any
+    setting keeps the first words of its verdict (``holds``, ``does not
+    hold``, ``not measured``).
 
     Examples
     --------
-    >>> compact_verdict("a: partly: holds in 4 of 6 settings (4 significant); "
-    ...                 "b: holds (all 6 settings, significant)")
+    >>> from sweep_stats import tally
+    >>> a, b = tally(["holds"] * 4 + ["does not hold"] * 2), tally(["holds"] * 6)
+    >>> compact_verdict(Claim(1, "text", f"a: {a}; b: {b}", "", tallies=(a, b)))
     'partly (10/12)'
-    >>> compact_verdict("holds (exponent within 0.1, every k* within 15 %)")
+    >>> compact_verdict(Claim(6, "text", "holds (exponent within 0.1, every k* within 15 %)",
+    ...                       ""))
     'holds'
     """
-    held = total = bad = 0
-    found = False
-    for pattern, count in _TALLIES:
-        for m in pattern.finditer(verdict):
-            h, n, b = count(m)
-            held, total, bad, found = held + h, total + n, bad + b, True
-    if not found:
-        return verdict.split(" (")[0].split(";")[0]
+    held = sum(t.held for t in claim.tallies)
+    total = sum(t.total for t in claim.tallies)
+    bad = sum(t.invalid for t in claim.tallies)
+    if not total:
+        return claim.verdict.split(" (")[0].split(";")[0]
     if bad:
         return f"invalid ({bad}/{total})"
     word = "holds" if held == total else "does not hold" if held == 0 else "partly"
@@ -105,7 +89,7 @@ def verdict_lines(claims: list[Claim]) -> list[str]:
     """One line per claim, under 100 characters: number, compact verdict, key numbers."""
     lines = [f"{'claim':5}  {'verdict':20}  key: ratio to none [95% CI], unless said"]
     for c in claims:
-        line = f"{c.number:5d}  {compact_verdict(c.verdict):20}  {c.key}".rstrip()
+        line = f"{c.number:5d}  {compact_verdict(c):20}  {c.key}".rstrip()
         # A long key is cut, not wrapped: the whole evidence is in the claims table.
         lines.append(line if len(line) <= LINE_MAX else line[: LINE_MAX - 3] + "...")
     return lines
@@ -132,12 +116,12 @@ def write_report(cfg: SweepConfig, out: Path, figures: bool = True) -> Path:
         from sweep_figures import write_figures  # matplotlib is imported only here
         from sweep_law_figures import write_law_figures
 
-        (out / "figures").mkdir(exist_ok=True)
+        figdir = out / "figures"  # made by figstyle.write_all, in either process
         # Two independent groups of figures, drawn at once (matplotlib is the report's
         # largest cost): the same files as one after the other.
         first, second = study_cli.run_forked([
-            lambda: write_figures(tab, cfg, arrays, mats, kdata, out / "figures"),
-            lambda: write_law_figures(mem, points, ddata, out / "figures")])
+            lambda: write_figures(tab, cfg, arrays, mats, kdata, figdir),
+            lambda: write_law_figures(cfg, mem, points, ddata, figdir)])
         made = first + second
 
     parts = [
@@ -158,7 +142,7 @@ def write_report(cfg: SweepConfig, out: Path, figures: bool = True) -> Path:
         "",
         "## Claims",
         "",
-        _md_table(["#", "claim", "verdict in this run", "evidence"],
+        md_table(["#", "claim", "verdict in this run", "evidence"],
                   [[str(c.number), c.text, c.verdict, c.evidence] for c in claims]),
         "",
         f"## Main study (k = {cfg.main_window})",
@@ -168,19 +152,12 @@ def write_report(cfg: SweepConfig, out: Path, figures: bool = True) -> Path:
     ]
     if kdata:
         parts += ["## Optimal window (claim 6)", "",
-                  _md_table(["sigma / v", "speed v", "measured k*", "predicted k*",
+                  md_table(["sigma / v", "speed v", "measured k*", "predicted k*",
                              "minimum at grid edge"],
                             [[f"{d['ratio']:g}", f"{d['speed']:.4g}", f"{d['k_measured']:.3g}",
                               f"{d['k_predicted']:.3g}", str(d["edge"])] for d in kdata]), ""]
     parts += law_tables(mem, points, ddata)
-    if made:
-        parts += ["## Figures", ""] + [f"![{m}](figures/{m})" for m in made] + [""]
-    text = "\n".join(parts)
-    path = out / "summary.md"
-    tmp = out / ".summary.md.tmp"
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-    return path
+    return sweep_io.write_summary(out, parts, made)
 
 
 def law_tables(mem: dict, points: list, ddata: list[dict]) -> list[str]:
@@ -188,13 +165,13 @@ def law_tables(mem: dict, points: list, ddata: list[dict]) -> list[str]:
     parts: list[str] = []
     if mem:
         parts += ["## Memory of the closed-loop models (claims 7 and 8)", "",
-                  _md_table(["model", "gamma", "memory beta (lag-matched)", "lag (frames)"],
+                  md_table(["model", "gamma", "memory beta (lag-matched)", "lag (frames)"],
                             [[loop, "default" if g is None else f"{g:g}",
                               f"{m['memory']:.4f}", f"{m['memory'] / (1 - m['memory']):.3g}"]
                              for (loop, g), m in mem.items()]), ""]
     if points:
         parts += ["## SSR inside the loops against the feedback law (claim 7)", "",
-                  _md_table(["study", "loop", "gamma", "sigma", "v", "feed", "k", "beta",
+                  md_table(["study", "loop", "gamma", "sigma", "v", "feed", "k", "beta",
                              "measured MSD ratio [95% CI]", "predicted", "error",
                              "in regime"],
                             [[p.study, p.loop, "" if p.gamma is None else f"{p.gamma:g}",
@@ -205,7 +182,7 @@ def law_tables(mem: dict, points: list, ddata: list[dict]) -> list[str]:
                   ""]
     if ddata:
         parts += ["## The stream diagnostic against SSR post hoc (claim 8)", "",
-                  _md_table(["loop", "sigma / v", "seed", "feed", "identifiable",
+                  md_table(["loop", "sigma / v", "seed", "feed", "identifiable",
                              "v (true)", "sigma (true)", "beta", "k* predicted",
                              "k* measured", "ratio predicted", "ratio measured"],
                             [[d["loop"], f"{d['ratio_sv']:g}", str(int(d["seed"])), d["feed"],

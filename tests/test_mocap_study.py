@@ -491,3 +491,12 @@ def test_agreement_counts_signs_and_the_median_factor() -> None:
     assert got.factor == pytest.approx(2.0, rel=1e-12)
     assert mocap_report.agreement(comps, "predicted_stream").rows == 0
     assert mocap_report.agreement(comps, "predicted_truth", "other").rows == 0
+
+
+def test_help_prints_every_flag(capsys) -> None:
+    # The conditions hold "%" ("noise 1%"), which argparse would read as a format.
+    with pytest.raises(SystemExit) as exc:
+        mocap_study.parser().parse_args(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert "noise 1%" in text and "--conditions" in text and "--report-only" in text
