@@ -10,6 +10,7 @@ This module imports nothing of the package: every other module may import it.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Iterable, Sequence
@@ -17,8 +18,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-RngLike = np.random.Generator | np.random.BitGenerator | np.random.SeedSequence | int | None
 
 #: A frame selector: None (all frames), a slice, a sequence of int indices or a (T,) bool mask.
 FrameSel = slice | Sequence[int] | NDArray[Any] | None
@@ -74,10 +73,7 @@ def check_dims(n: Any, r: Any, *, allow_square: bool = False) -> tuple[int, int]
     G(n, n) is a single point with no tangent space: the test-bed and the
     theory need ``r < n``; the geometry itself accepts ``r == n``.
     """
-    for label, v in (("n", n), ("r", r)):
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
-            raise TypeError(f"{label}: expected an int, got {type(v).__name__} {v!r}")
-    n, r = int(n), int(r)
+    n, r = check_int(n, "n"), check_int(r, "r")
     ok = 1 <= r <= n if allow_square else 1 <= r < n
     if not ok:
         rule = "1 <= r <= n" if allow_square else "1 <= r < n"
@@ -108,6 +104,14 @@ def check_range(value: Any, name: str, low: float, high: float = math.inf) -> fl
     v = _as_float(value, name, f"a finite number in [{low:g}, {high:g}]")
     if not (math.isfinite(v) and low <= v <= high):
         raise ValueError(f"{name}: expected a finite number in [{low:g}, {high:g}], got {v!r}")
+    return v
+
+
+def check_open_range(value: Any, name: str, low: float, high: float) -> float:
+    """A real number strictly between ``low`` and ``high``, as ``float`` (NaN fails)."""
+    v = _as_float(value, name, f"a number in ({low:g}, {high:g})")
+    if not low < v < high:
+        raise ValueError(f"{name}: expected a number in ({low:g}, {high:g}), got {v!r}")
     return v
 
 
@@ -219,13 +223,24 @@ def real_array(x: ArrayLike, name: str) -> NDArray[Any]:
     return a
 
 
-def check_window_size(window: Any) -> int:
-    """An SSR window size: an int (Python or NumPy, not bool) ``>= 1``."""
-    if isinstance(window, (bool, np.bool_)) or not isinstance(window, (int, np.integer)):
-        raise TypeError(f"window: expected an int >= 1, got {window!r}")
-    if window < 1:
-        raise ValueError(f"window: expected an int >= 1, got {window}")
-    return int(window)
+def check_window_size(window: Any, name: str = "window") -> int:
+    """An SSR window size: an int (Python or NumPy, not bool) ``>= 1``.
+
+    :func:`check_int` with the bound in the TypeError too: every backend
+    reports a window of the wrong type in this one sentence.
+    """
+    try:
+        return check_int(window, name, 1)
+    except TypeError:
+        raise TypeError(f"{name}: expected an int >= 1, got {window!r}") from None
+
+
+@functools.lru_cache(maxsize=64)
+def eye(k: int, dtype: type = np.float64) -> NDArray[Any]:
+    """A cached read-only identity of size k (hot paths would build one per call otherwise)."""
+    e = np.eye(k, dtype=dtype)
+    e.flags.writeable = False
+    return e
 
 
 def warn_if_output_frozen(exclude_self: bool, feed: str, stacklevel: int = 3) -> None:

@@ -32,7 +32,6 @@ References
 
 from __future__ import annotations
 
-import functools
 import math
 import warnings
 from typing import Literal, NamedTuple
@@ -41,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dgemm as _blas_dgemm
 
-from ._validation import as_generator, check_dims, check_positive, choice
+from ._validation import as_generator, check_dims, check_int, check_positive, choice, eye
 
 __all__ = [
     "METRICS",
@@ -49,6 +48,7 @@ __all__ = [
     "KarcherInfo",
     "MeanInfo",
     "NonUniqueMeanWarning",
+    "align",
     "check_basis",
     "dist",
     "dist_geodesic",
@@ -69,10 +69,10 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-#: Names accepted by :func:`dist` (Edelman, Arias and Smith 1998, sec. 4.3).
-#: The float64 unit roundoff times 2 (numpy's ``eps``), used by the rank tests.
+# The float64 unit roundoff times 2 (numpy's ``eps``), used by the rank tests.
 _EPS = float(np.finfo(np.float64).eps)
 
+#: Names accepted by :func:`dist` (Edelman, Arias and Smith 1998, sec. 4.3).
 METRICS = (
     "geodesic",
     "projection",
@@ -207,7 +207,7 @@ def check_basis(U: ArrayLike, name: str = "U", atol: float | None = None) -> Arr
     # U reaches its column's diagonal entry of U^T U, so max |U^T U - I| is then
     # not finite; only in that case is U itself scanned, to choose the message.
     dev = _gram(arr)
-    dev -= _eye(arr.shape[-1])
+    dev -= eye(arr.shape[-1])
     np.abs(dev, out=dev)
     worst = float(dev.max()) if dev.size else 0.0
     if not math.isfinite(worst):
@@ -224,14 +224,6 @@ def check_basis(U: ArrayLike, name: str = "U", atol: float | None = None) -> Arr
             "the same span"
         )
     return arr
-
-
-@functools.lru_cache(maxsize=32)
-def _eye(r: int) -> Array:
-    """A cached read-only identity of size r (the check subtracts one per call)."""
-    e = np.eye(r)
-    e.flags.writeable = False
-    return e
 
 
 def _gram(A: Array) -> Array:
@@ -353,6 +345,58 @@ def projector(U: ArrayLike) -> Array:
     """
     Ub = check_basis(U, "U")
     return Ub @ _mT(Ub)
+
+
+def align(X: ArrayLike, target: ArrayLike) -> Array:
+    """``X Q``, Q orthogonal, closest to ``target`` in Frobenius norm (orthogonal Procrustes).
+
+    Parameters
+    ----------
+    X : array_like, shape (..., n, r)
+        Matrices to rotate from the right, ``n >= r >= 1`` (any rank; an
+        orthonormal basis gives the basis of ``span X`` closest to
+        ``target``).
+    target : array_like, shape (..., n, r)
+        The matrices to approach; the same shape as ``X``.
+
+    Returns
+    -------
+    ndarray, shape (..., n, r)
+        ``X @ (u @ vt)`` with ``X^T target = u s vt`` (the SVD): ``X Q`` has
+        the same column span and the same ``X X^T`` as ``X``. For a target
+        that spans nearly the same subspace this is the representative that
+        moves least. Where ``X^T target`` is singular (at the cut locus, or
+        for a rank-deficient ``X``) Q on its null directions is the SVD's
+        choice; the span is unaffected.
+
+    Raises
+    ------
+    TypeError
+        Non-real input.
+    ValueError
+        A wrong shape, shapes that differ, non-finite entries.
+
+    Notes
+    -----
+    ``min_Q ||X Q - target||_F`` over orthogonal Q is ``max_Q tr(Q^T X^T
+    target)``, attained at the polar factor ``u vt`` of ``X^T target``
+    (Schonemann 1966).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> X = np.array([[0.0, 1.0], [1.0, 0.0], [0.0, 0.0]])   # e2, e1: span(e1, e2)
+    >>> np.round(align(X, np.eye(3)[:, :2]), 12) + 0.0
+    array([[1., 0.],
+           [0., 1.],
+           [0., 0.]])
+    """
+    A = _as_matrix_stack(X, "X")
+    B = _as_matrix_stack(target, "target")
+    if A.shape != B.shape:
+        raise ValueError(f"X, target: expected the same shape, got {A.shape} and {B.shape}")
+    u, _, vt = np.linalg.svd(_mT(A) @ B)
+    return A @ (u @ vt)
 
 
 def random_point(
@@ -568,7 +612,7 @@ def _residual_sq(X: Array, Y: Array) -> Array:
     return R.sum(axis=(-2, -1))
 
 
-def dist_proj(U1: ArrayLike, U2: ArrayLike) -> Array:
+def dist_proj(U1: ArrayLike, U2: ArrayLike, *, check: bool = True) -> Array:
     """Projection-metric distance ``2^(-1/2) ||U1 U1^T - U2 U2^T||_F``.
 
     Parameters
@@ -577,6 +621,15 @@ def dist_proj(U1: ArrayLike, U2: ArrayLike) -> Array:
         Orthonormal bases.
     U2 : array_like, shape (..., n, q)
         Orthonormal bases; ``q`` may differ from ``p``.
+    check : bool, optional
+        True (default): validate ``U1`` and ``U2`` (orthonormal bases,
+        finite). False: skip that validation, for a caller that has already
+        established it (a stream of bases validated once, then measured
+        lag by lag or chunk by chunk). The contract is then the caller's:
+        ``U1`` and ``U2`` are float64-accurate orthonormal bases; otherwise
+        the result is unspecified (but the inputs are still never modified).
+        Shapes are checked either way, and the values are the same bits as
+        with ``check=True``.
 
     Returns
     -------
@@ -599,8 +652,12 @@ def dist_proj(U1: ArrayLike, U2: ArrayLike) -> Array:
     >>> float(dist_proj(U1, U2))
     1e-12
     """
-    A = check_basis(U1, "U1")
-    B = check_basis(U2, "U2")
+    if check:
+        A = check_basis(U1, "U1")
+        B = check_basis(U2, "U2")
+    else:
+        A = _as_matrix_stack(U1, "U1", check_finite=False)
+        B = _as_matrix_stack(U2, "U2", check_finite=False)
     _check_same_n(A, B, "U1", "U2")
     return _dist_proj(A, B)
 
@@ -1020,18 +1077,18 @@ def mean_proj(
     return_info : bool, optional
         Also return a :class:`MeanInfo`.
     tie_rtol : float, optional
-        The mean is reported as not unique when
+        A finite number ``>= 0``: the mean is reported as not unique when
         ``(lambda_r - lambda_(r+1)) / lambda_1 <= tie_rtol``.
     check : bool, optional
         True (default): validate ``Us`` (orthonormal bases, finite) and
         ``weights`` (finite, non-negative, a positive weight in every set).
         False: skip those checks, for a caller that has already established
         them (a streaming step that validated each basis once, when it
-        entered its window). The contract is then the caller's: ``Us`` are
-        float64-accurate orthonormal bases and the weights are finite,
-        non-negative, with a positive sum per set; otherwise the result is
-        unspecified (but the inputs are still never modified). Shapes are
-        checked either way.
+        entered its window, and its weights with its own messages). The
+        contract is then the caller's: ``Us`` are float64-accurate
+        orthonormal bases and the weights are finite, non-negative, with a
+        positive sum per set; otherwise the result is unspecified (but the
+        inputs are still never modified). Shapes are checked either way.
 
     Returns
     -------
@@ -1076,9 +1133,7 @@ def mean_proj(
         raise ValueError(
             f"Us, weights: expected leading axes that broadcast, got {A.shape} and {w.shape}"
         ) from None
-    tie_rtol = float(tie_rtol)
-    if not tie_rtol >= 0:
-        raise ValueError(f"tie_rtol: expected a number >= 0, got {tie_rtol}")
+    tie_rtol = check_positive(tie_rtol, "tie_rtol")
     X, info = _mean_proj(A, w, tie_rtol)
     if return_info:
         return X, info
@@ -1143,10 +1198,10 @@ def karcher_mean(
     init : array_like, shape (..., n, r), optional
         Starting point; default the extrinsic mean :func:`mean_proj`.
     tol : float, optional
-        Convergence criterion: the Riemannian gradient norm
-        ``||sum_i w_i log(X, U_i)||_F <= tol``.
+        Convergence criterion, a finite number ``> 0``: the Riemannian
+        gradient norm ``||sum_i w_i log(X, U_i)||_F <= tol``.
     max_iter : int, optional
-        Iteration cap, ``>= 1``.
+        Iteration cap, an int ``>= 1`` (not a float, not a bool).
     return_info : bool, optional
         Also return a :class:`KarcherInfo`.
 
@@ -1155,6 +1210,14 @@ def karcher_mean(
     X : ndarray, shape (..., n, r)
     info : KarcherInfo
         Only when ``return_info`` is true.
+
+    Raises
+    ------
+    TypeError
+        ``max_iter`` not an int, ``tol`` not a number.
+    ValueError
+        ``Us``, ``weights`` or ``init`` invalid (as in :func:`mean_proj`),
+        ``max_iter < 1``, ``tol`` not finite and ``> 0``.
 
     Warns
     -----
@@ -1184,12 +1247,8 @@ def karcher_mean(
         raise ValueError(f"Us: expected a stack of shape (..., k, n, r), got {A.shape}")
     *lead, k, n, r = A.shape
     w = _check_weights(weights, k)
-    max_iter = int(max_iter)
-    if max_iter < 1:
-        raise ValueError(f"max_iter: expected an integer >= 1, got {max_iter}")
-    tol = float(tol)
-    if not tol > 0:
-        raise ValueError(f"tol: expected a number > 0, got {tol}")
+    max_iter = check_int(max_iter, "max_iter", 1)
+    tol = check_positive(tol, "tol", allow_zero=False)
     try:
         batch = np.broadcast_shapes(tuple(lead), w.shape[:-1])
     except ValueError:

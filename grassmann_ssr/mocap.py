@@ -47,6 +47,8 @@ from ._validation import (
     FrameSel,
     as_generator,
     check_int,
+    check_open_range,
+    check_positive,
     check_range,
     child_generator,
     draw_frames,
@@ -150,8 +152,8 @@ def _random_view(P: int, rms: float, rng: np.random.Generator) -> Array:
     """An orthographic view (2, P) of a random centred Gaussian shape, of RMS ``rms``."""
     Z = rng.standard_normal((P, RANK))
     Z -= Z.mean(axis=0)
-    Q, R = np.linalg.qr(rng.standard_normal((RANK, RANK)))
-    Q *= np.sign(np.diag(R))  # a Haar rotation (up to reflection; a view does not care)
+    # A Haar orthogonal matrix (a rotation up to reflection; a view does not care).
+    Q = manifold.random_point(RANK, RANK, rng=rng)
     V = Q[:2] @ Z.T
     return V * (rms / np.sqrt(np.mean(V * V)))
 
@@ -182,7 +184,7 @@ def frames_from_arrays(
     name : str, optional
         The sequence's name, recorded in ``params``.
     scale : float or None, optional
-        The factor the data were divided by (recorded only).
+        The factor the data were divided by, ``> 0`` (recorded only).
     noise : float, optional
         Observation noise relative to the data: i.i.d. Gaussian of standard
         deviation ``sigma = noise * rms`` per view entry, ``rms`` the RMS of
@@ -249,13 +251,12 @@ def frames_from_arrays(
     True
     """
     noise = check_range(noise, "noise", 0.0)
-    rank_rtol = check_range(rank_rtol, "rank_rtol", 0.0, 1.0)
-    if not 0.0 < rank_rtol < 1.0:
-        raise ValueError(f"rank_rtol: expected a number in (0, 1), got {rank_rtol!r}")
+    rank_rtol = check_open_range(rank_rtol, "rank_rtol", 0.0, 1.0)
     if not isinstance(name, str):
         raise TypeError(f"name: expected a str, got {type(name).__name__}")
     if scale is not None:
-        scale = check_range(scale, "scale", 0.0)
+        # > 0, as load_akhter requires of a file's scale: the data were divided by it.
+        scale = check_positive(scale, "scale", allow_zero=False)
     g = as_generator(rng)
     # Everything about the data is checked before anything is drawn or built.
     S64 = _matrix(S, "S", "3F")

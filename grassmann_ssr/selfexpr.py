@@ -53,7 +53,6 @@ References
 
 from __future__ import annotations
 
-import functools
 import warnings
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -68,10 +67,11 @@ from ._validation import (
     check_range,
     check_window_size,
     choice,
+    eye,
     real_array,
     warn_if_output_frozen,
 )
-from .manifold import check_basis, mean_proj, orthonormalize, projection_kernel
+from .manifold import align, check_basis, mean_proj, orthonormalize, projection_kernel
 
 __all__ = [
     "AFFINITY_KINDS",
@@ -166,14 +166,6 @@ def _check_window(S: ArrayLike, name: str = "S") -> Array:
 
 
 # --------------------------------------------------------------------------- weights
-@functools.lru_cache(maxsize=64)
-def _eye(k: int, dtype: type = np.float64) -> Array:
-    """A cached read-only identity (the streaming step builds one per call otherwise)."""
-    e = np.eye(k, dtype=dtype)
-    e.flags.writeable = False
-    return e
-
-
 def _normalise_rows(phi: Array) -> tuple[Array, Array]:
     """Row-normalise ``phi`` (..., m, k); degenerate rows -> identity row e_i.
 
@@ -188,8 +180,8 @@ def _normalise_rows(phi: Array) -> tuple[Array, Array]:
         C = phi / np.where(degenerate, 1.0, s)[..., None]
     if degenerate.any():
         m, k = phi.shape[-2:]
-        eye = _eye(k)[k - m :]
-        C = np.where(degenerate[..., None], np.broadcast_to(eye, C.shape), C)
+        identity_rows = eye(k)[k - m :]
+        C = np.where(degenerate[..., None], np.broadcast_to(identity_rows, C.shape), C)
     return C, degenerate
 
 
@@ -213,12 +205,12 @@ def _weights_from_gram(
     """
     k = G.shape[-1]
     m = 1 if last_row else k
-    eye = _eye(k, bool)[k - m :]
+    self_mask = eye(k, bool)[k - m :]  # True at each row's own state (exclude_self)
     tau: float | Array | None = None
     if not np.isfinite(G).all():
         # Overflowing inner products (states near the float limit): no weights
         # can be trusted, every row passes its state through.
-        C = np.broadcast_to(_eye(k)[k - m :], (*G.shape[:-2], m, k)).copy()
+        C = np.broadcast_to(eye(k)[k - m :], (*G.shape[:-2], m, k)).copy()
         degenerate = np.ones((*G.shape[:-2], m), dtype=bool)
         return C, degenerate, tau
     if kind == "lsr":
@@ -227,7 +219,7 @@ def _weights_from_gram(
         # window has G = 0 and then any lam > 0 gives C = 0 (= the states).
         scale = np.mean(np.diagonal(G, axis1=-2, axis2=-1), axis=-1)
         lam = np.where(scale > 0, ridge * scale, ridge)[..., None, None]
-        A = G + lam * _eye(k)
+        A = G + lam * eye(k)
         if exclude_self:
             # Lu et al. (2012), diag(Z) = 0: Z = -D diag(D)^-1, D = (G + lam I)^-1,
             # column j of Z reconstructs sample j; with targets as rows,
@@ -235,7 +227,7 @@ def _weights_from_gram(
             D = np.linalg.inv(A)
             d = np.diagonal(D, axis1=-2, axis2=-1)
             C = -D / d[..., :, None]
-            C = np.where(_eye(k, bool), 0.0, C)
+            C = np.where(eye(k, bool), 0.0, C)
         else:
             # (G + lam I)^-1 G, which commutes with G, so rows and columns agree.
             C = np.linalg.solve(A, G)
@@ -246,7 +238,7 @@ def _weights_from_gram(
             # every other) would return a zero state: take the identity fallback.
             degenerate |= (C == 0.0).all(axis=-1)
         if degenerate.any():
-            C = np.where(degenerate[..., None], _eye(k)[k - m :], C)
+            C = np.where(degenerate[..., None], eye(k)[k - m :], C)
         return C, degenerate, tau
     rows = G[..., k - m :, :]
     if kind in ("dot", "projection"):
@@ -268,7 +260,7 @@ def _weights_from_gram(
         tau = float(tau_arr) if tau_arr.ndim == 0 else tau_arr
         logits = rows / tau_arr[..., None, None]
         if exclude_self:
-            logits = np.where(eye, -np.inf, logits)
+            logits = np.where(self_mask, -np.inf, logits)
         row_max = logits.max(axis=-1, keepdims=True)
         # Stable softmax: subtract the row max; a row of -inf only (exclude_self
         # on a window of one) has no weights and becomes degenerate below.
@@ -278,7 +270,7 @@ def _weights_from_gram(
     else:  # pragma: no cover - validated by the callers
         raise AssertionError(kind)
     if exclude_self and kind != "softmax":
-        phi = np.where(eye, 0.0, phi)
+        phi = np.where(self_mask, 0.0, phi)
     C, degenerate = _normalise_rows(phi)
     return C, degenerate, tau
 
@@ -410,7 +402,7 @@ def affinity(
         A = check_basis(A, "S")
     G = _gram(A, kind, granularity)
     C, degenerate, tau_used = _weights_from_gram(
-        G, kind, temperature=tau, exclude_self=bool(exclude_self), ridge=lam
+        G, kind, temperature=tau, exclude_self=exclude_self, ridge=lam
     )
     if return_info:
         return C, AffinityInfo(degenerate, int(degenerate.sum()), tau_used)
@@ -442,18 +434,6 @@ def _retract(X: Array, retraction: str | None) -> Array:
             f"(smallest singular value {float(s[..., -1].min()):.3g})"
         )
     return U @ Vt
-
-
-def _align_bases(X: Array, target: Array) -> Array:
-    """The basis of span(X) closest to ``target`` in Frobenius norm (orthogonal Procrustes).
-
-    ``X Q`` with ``Q = u v^T`` from the SVD ``X^T target = u s v^T``: for a target
-    that spans nearly the same subspace this is the representative that moves
-    least. At the cut locus (``X^T target`` singular) the choice inside the null
-    directions is the SVD's; the subspace is unaffected.
-    """
-    u, _, vt = np.linalg.svd(np.swapaxes(X, -1, -2) @ target)
-    return X @ (u @ vt)
 
 
 def _check_projector_weights(C: Array) -> None:
@@ -555,10 +535,9 @@ def combine_window(
         # Row i reconstructs state k - m + i: express its mean in the basis
         # closest to that state's, so the output is a function of the subspace
         # and the target (not of rounding inside a cluster of singular values).
-        # U was validated above and the weights by _check_projector_weights: the
-        # mean need not check them again.
+        # U was validated above: the mean need not check the bases again.
         mean = mean_proj(U[None], W, check=False)
-        return _align_bases(mean, U[U.shape[0] - W.shape[-2] :])
+        return align(mean, U[U.shape[0] - W.shape[-2] :])
     X = A.astype(np.float64, copy=False)
     if W.ndim == 3:
         if X.ndim != 3 or X.shape[1] != W.shape[0]:
@@ -1063,25 +1042,33 @@ class SSR(_Streaming):
         (:meth:`_weights`), the combination (:meth:`_combine`, the second
         read) and, for ``feed="corrected"``, the corrected state's Gram row
         (:meth:`_corrected_row`). Nothing is stored before the commit at the
-        end, except the one slot :meth:`_combine` overwrites, which it
-        restores itself if the step is then rejected.
+        end, except the one slot :meth:`_combine` overwrites on the linear
+        path, which is restored here if the step is then rejected.
         """
         x = self._admit(state)
         first = self._buf is None
         if first:
             self._allocate(x)
+        backup = None
         try:
             pos = self._positions()
             g = self._gram_row(pos, x)
             G_new, GL, c, deg_last = self._weights(pos, g)
-            shat, convex, backup = self._combine(pos, x, c)
+            convex = self._convex(c)
+            if not (convex or self._combines_bases):
+                # The linear path overwrites the slot of x before combining; with
+                # mixed-sign weights the step may still be rejected (an overflow).
+                backup = self._slot(pos.p).copy()
+            shat = self._combine(pos, x, c, convex)
             if self.feed == "corrected":
-                gh = self._corrected_row(pos, GL, c, shat, convex, backup)
+                gh = self._corrected_row(pos, GL, c, shat, convex)
                 G_new[..., pos.m - 1, : pos.m] = gh
                 G_new[..., : pos.m, pos.m - 1] = gh
         except ValueError:
             if first:  # a rejected first step leaves no buffers behind either
                 self._buf = self._gram = None
+            elif backup is not None:
+                self._slot(pos.p)[...] = backup
             raise
 
         # Commit (nothing below can fail). The linear path already holds x in
@@ -1176,15 +1163,23 @@ class SSR(_Streaming):
         )
         return G_new, GL, C[..., -1, :], deg[..., -1]
 
-    def _combine(
-        self, pos: _RingPositions, x: Array, c: Array
-    ) -> tuple[Array, bool, Array | None]:
+    def _convex(self, c: Array) -> bool:
+        """Whether the linear path's row ``c`` is convex-like (``c >= 0``, ``sum <= 1``).
+
+        Such a row cannot overflow and does not amplify rounding, so its
+        correction's Gram row may come from algebra (:meth:`_corrected_row`).
+        Always False for bases, which are combined by a mean or a retraction.
+        """
+        if self._combines_bases:
+            return False
+        return bool((c >= 0).all() and (c.sum(axis=-1) <= 1.0 + 1e-9).all())
+
+    def _combine(self, pos: _RingPositions, x: Array, c: Array, convex: bool) -> Array:
         """Phase 3: ``Shat = sum_j c_j S_j``, or the extrinsic mean / a retraction on bases.
 
-        Returns ``Shat`` in the buffer dtype, whether ``c`` is convex-like
-        (``c >= 0``, ``sum <= 1``: its Gram row may then come from algebra) and,
-        where the slot of ``x`` was overwritten before a step that may still be
-        rejected, a copy of its old content to restore.
+        Returns ``Shat`` in the buffer dtype. ``convex`` is :meth:`_convex` of
+        ``c``. The linear path overwrites the slot of ``x`` (the caller keeps
+        a copy to restore where the step may still be rejected).
         """
         if self._combines_bases:
             # Bases: small states; use the logical window so that the result is
@@ -1196,55 +1191,43 @@ class SSR(_Streaming):
             if self.combine == "projector":
                 _check_projector_weights(c)
                 mean = mean_proj(win[None], c[None], check=False)
-                shat64 = _align_bases(mean[0], x.astype(np.float64))
+                shat64 = align(mean[0], x.astype(np.float64))
             else:
                 comb = c @ win.reshape(pos.m, -1).astype(np.float64)
                 shat64 = _retract(comb.reshape((1, *x.shape)), self.retraction)[0]
-            return shat64.astype(x.dtype), False, None
+            return shat64.astype(x.dtype)
         c_phys = np.empty_like(c)
         c_phys[..., pos.order] = c
-        # A convex-like row cannot overflow and does not amplify rounding.
-        convex = bool((c >= 0).all() and (c.sum(axis=-1) <= 1.0 + 1e-9).all())
         # The slot is overwritten before the combination so that one BLAS
-        # product reads the window once; if the step is then rejected
-        # (overflow with mixed-sign weights) the old slot is restored.
-        slot = self._slot(pos.p)
-        backup = None if convex else slot.copy()
-        slot[...] = x
+        # product reads the window once.
+        self._slot(pos.p)[...] = x
         shat = self._linear(c_phys, pos.m)
         if not convex and not np.all(np.isfinite(shat)):
-            slot[...] = backup
             raise ValueError(
                 "state: the correction overflows the floating-point range (step rejected)"
             )
-        return shat, convex, backup
+        return shat
 
     def _corrected_row(
-        self,
-        pos: _RingPositions,
-        GL: Array,
-        c: Array,
-        shat: Array,
-        convex: bool,
-        backup: Array | None,
+        self, pos: _RingPositions, GL: Array, c: Array, shat: Array, convex: bool
     ) -> Array:
         """Phase 4 (``feed="corrected"``): the Gram row of ``Shat``, which replaces ``x``.
 
-        With a convex-like row and a bilinear kernel the row is exact algebra
-        on the kept matrix, ``<Shat, S_l> = sum_j c_j G_jl`` and
-        ``<Shat, Shat> = c^T G c`` (no third read of the window). The projection
-        kernel is not bilinear, and a mixed-sign row would amplify rounding by
-        ``sum_j |c_j| > 1`` per step: the row is then computed from the data.
-        The row is returned in logical order (oldest first, ``Shat`` last).
+        With a convex-like row (:meth:`_convex`: the linear path, on which the
+        kernel is bilinear, since ``__init__`` rejects "projection" with
+        "linear", ``feed="corrected"`` and no retraction) the row is exact
+        algebra on the kept matrix, ``<Shat, S_l> = sum_j c_j G_jl`` and
+        ``<Shat, Shat> = c^T G c`` (no third read of the window). Bases, and a
+        mixed-sign row, which would amplify rounding by ``sum_j |c_j| > 1`` per
+        step, have the row computed from the data instead. The row is returned
+        in logical order (oldest first, ``Shat`` last).
         """
-        if convex and self.affinity != "projection":
+        if convex:
             gh = np.einsum("...ij,...j->...i", GL, c)
             gh[..., -1] = np.einsum("...i,...i->...", c, gh)
             return gh
         gh = self._inner(pos.others, shat, pos.m, pos.p)
         if not np.all(np.isfinite(gh[..., pos.p])):
-            if backup is not None:
-                self._slot(pos.p)[...] = backup
             raise ValueError("state: the correction's squared norm overflows (step rejected)")
         return gh[..., pos.order]
 

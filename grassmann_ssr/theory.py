@@ -173,8 +173,7 @@ def predicted_msd(
                         for kk in ks.reshape(-1)]).reshape(ks.shape)
         return float(out) if out.ndim == 0 else out
     lag, var = _msd_terms(ks, feed)
-    # s * s, not s**2: a float power raises OverflowError where a product gives inf.
-    out = (v * lag) ** 2 + s * s * r * (n - r) * var
+    out = (v * lag) ** 2 + _noise_total(s, n, r) * var
     return float(out) if out.ndim == 0 else out
 
 
@@ -264,7 +263,7 @@ def optimal_window(
             raise ValueError("integer: expected True with memory > 0 (the filter of a model "
                              "with memory is defined for integer windows only), got False")
         return _scan_windows(v, _noise_total(s, n, r), feed, beta, loop, max_window)
-    c = s * s * r * (n - r)
+    c = _noise_total(s, n, r)
     if not math.isfinite(c):
         return math.inf  # noise beyond the float range: no finite window suffices
     if feed == "raw":
@@ -335,25 +334,24 @@ def cascade_raw_noise_gain(k: int, memory: float) -> float:
     ...      < 1e-15)
     True
     """
-    k = check_window_size(k)
+    k = check_window_size(k, "k")
     beta = _check_memory(memory)
     tau = np.arange(1, k)
     pairs = k + 2.0 * float(np.sum((k - tau) * beta**tau))
     return (1.0 - beta) / (1.0 + beta) * pairs / (k * k)
 
 
-def _lag_and_filter(k: int, feed: str, beta: float, loop: str) -> tuple[float, Filter | None]:
-    """The total filter's lag, and the filter itself unless a closed form serves (T3)."""
+def _lag_and_noise_gain(k: int, feed: str, beta: float, loop: str) -> tuple[float, float]:
+    """The total filter's lag and noise gain, in closed form where one serves (T3)."""
     if feed == "raw" and loop == "cascade":
-        return beta / (1.0 - beta) + (k - 1) / 2.0, None
+        return beta / (1.0 - beta) + (k - 1) / 2.0, cascade_raw_noise_gain(k, beta)
     g = total_filter(k, feed=feed, memory=beta, loop=loop)
-    return g.lag, g
+    return g.lag, g.noise_gain
 
 
 def _msd_with_memory(k: int, v: float, noise: float, feed: str, beta: float,
                      loop: str) -> float:
-    lag, g = _lag_and_filter(k, feed, beta, loop)
-    n_g = cascade_raw_noise_gain(k, beta) if g is None else g.noise_gain
+    lag, n_g = _lag_and_noise_gain(k, feed, beta, loop)
     return v * v * lag * lag + noise * n_g
 
 
@@ -362,11 +360,10 @@ def _scan_windows(v: float, noise: float, feed: str, beta: float, loop: str,
     """The integer k minimising the MSD of the total filter (ties to the smaller)."""
     best_k, best = 1, exponential_filter(beta).msd(v, noise)
     for k in range(2, max_window + 1):
-        lag, g = _lag_and_filter(k, feed, beta, loop)
+        lag, n_g = _lag_and_noise_gain(k, feed, beta, loop)
         lag_term = v * v * lag * lag
         if lag_term > best:
             return best_k  # the lag grows with k: no larger window can do better
-        n_g = cascade_raw_noise_gain(k, beta) if g is None else g.noise_gain
         value = lag_term + noise * n_g
         if value < best:
             best_k, best = k, value
@@ -524,7 +521,7 @@ def ssr_filter(k: int, feed: str = "raw") -> Filter:
     >>> f.lag, round(f.noise_gain, 12)          # k (k - 1) / 2 and 2 / (k (k + 1))
     (6.0, 0.1)
     """
-    k = check_window_size(k)
+    k = check_window_size(k, "k")
     if choice(feed, FEEDS, "feed") == "raw":
         return Filter(np.full(k, 1.0 / k), [1.0])
     return Filter([1.0 / k], np.concatenate([[1.0], np.full(k - 1, -1.0 / k)]))
@@ -634,11 +631,6 @@ def _noise_total(sigma: float, n: int, r: int) -> float:
     return sigma * sigma * r * (n - r)
 
 
-def _base_msd(speed: float, noise: float, memory: float) -> float:
-    """The model alone: the exponential filter's MSD (the observations' for memory 0)."""
-    return exponential_filter(memory).msd(speed, noise)
-
-
 def predicted_ratio(
     k: ArrayLike, sigma: float, speed: float, n: int, r: int, *, feed: str = "raw",
     memory: float = 0.0, loop: str = "cascade",
@@ -678,8 +670,9 @@ def predicted_ratio(
     True
     """
     msd = predicted_msd(k, sigma, speed, n, r, feed=feed, memory=memory, loop=loop)
-    base = _base_msd(check_positive(speed, "speed"), _noise_total(
-        check_positive(sigma, "sigma"), *check_dims(n, r)), _check_memory(memory))
+    # The model alone: the exponential filter's MSD (the observations' for memory 0).
+    base = exponential_filter(memory).msd(check_positive(speed, "speed"), _noise_total(
+        check_positive(sigma, "sigma"), *check_dims(n, r)))
     with np.errstate(invalid="ignore", divide="ignore"):
         out = np.asarray(msd) / base
     return float(out) if out.ndim == 0 else out
@@ -718,7 +711,7 @@ def help_threshold(
     >>> round(help_threshold(8, 16, 2), 6)                    # sqrt(56 / 112)
     0.707107
     """
-    k = check_window_size(k)
+    k = check_window_size(k, "k")
     if k < 2:
         raise ValueError(f"k: expected a window k >= 2 (k = 1 is no regularization), got {k}")
     n, r = check_dims(n, r)
@@ -895,8 +888,9 @@ def _sq_distances(X: Array, max_lag: int, metric: str) -> Array:
     flat = X.reshape(T, -1)
     for lag in range(1, max_lag + 1):
         if metric == "projection":
-            # Bases were validated once for the whole stream (_stream).
-            d = dist_proj(X[:m], X[lag : lag + m])
+            # The bases were validated once, for the whole stream (_stream): the
+            # distances skip the check, lag after lag.
+            d = dist_proj(X[:m], X[lag : lag + m], check=False)
             D[lag - 1] = d * d
         else:
             diff = flat[lag : lag + m] - flat[:m]

@@ -47,7 +47,7 @@ from grassmann_ssr._validation import (
     choice,
     warn_if_output_frozen,
 )
-from grassmann_ssr.selfexpr import COMBINES, FEEDS, GRANULARITIES
+from grassmann_ssr.selfexpr import FEEDS, GRANULARITIES
 
 if TYPE_CHECKING:  # pragma: no cover - typing only; torch stays optional at run time
     import torch
@@ -403,17 +403,17 @@ class TorchSSR:
         # The checks of selfexpr.SSR.__init__, message for message.
         window = check_window_size(window)
         affinity = choice(affinity, KINDS, "affinity")
-        combine = choice(combine, COMBINES[:1], "combine")  # only "linear" is implemented
+        combine = choice(combine, ("linear",), "combine")  # the one combine implemented here
         feed = choice(feed, FEEDS, "feed")
         temperature = check_optional_positive(temperature, "temperature")
         exclude_self = check_bool(exclude_self, "exclude_self")
         granularity = choice(granularity, GRANULARITIES, "granularity")
-        self.window = int(window)
+        self.window = window
         self.affinity = affinity
         self.granularity = granularity
         self.feed = feed
         self.temperature = temperature
-        self.exclude_self = bool(exclude_self)
+        self.exclude_self = exclude_self
         self.combine = combine
         warn_if_output_frozen(self.exclude_self, feed)  # the oracle's warning, shared
         kernel = functools.partial(

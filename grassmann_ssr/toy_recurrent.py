@@ -148,6 +148,10 @@ class _ToyModel(ABC):
 
     mode: str = ""
     has_memory: bool = False
+    # True where _interaction's basis IS readout(S_new), computed by readout's own code
+    # on that very array: step then reuses it as the raw read-out (the same bytes).
+    # False for ToyTracker, whose basis is the state itself, not orth(state).
+    _head_is_readout: bool = False
 
     def __init__(self, n: int, r: int) -> None:
         self.n, self.r = check_dims(n, r)
@@ -175,7 +179,10 @@ class _ToyModel(ABC):
 
     @abstractmethod
     def _interaction(self, S: Array, F: Array) -> tuple[Array, Array, Array]:
-        """One recurrent update from state ``S`` and valid tokens ``F``."""
+        """One recurrent update from state ``S`` and valid tokens ``F``: ``(S_new, Y, B)``.
+
+        ``B`` is the head's orthonormal basis, ``Y = F B`` the output tokens.
+        """
 
     def encode(self, tokens: ArrayLike, token_mask: ArrayLike | None = None) -> Array:
         """Enc: validate a frame of tokens and return its valid tokens as float64.
@@ -229,7 +236,16 @@ class _ToyModel(ABC):
         A model whose state is not what a regularizer expects overrides this
         (:class:`ToyFactorization` with ``regularize_on="basis"``).
         """
-        return _checked_output(regularizer.step(S_raw.copy()), S_raw.shape)
+        return _finite_of_shape(
+            regularizer.step(S_raw.copy()), S_raw.shape, "regularizer", "state"
+        )
+
+    def _readout_failed(self, exc: ValueError) -> ValueError:
+        """The error for a regularizer output whose read-out failed (one wording everywhere)."""
+        return ValueError(
+            f"regularizer: expected a state with a rank-{self.r} read-out, got one whose "
+            f"read-out failed ({exc}); the model state is unchanged"
+        )
 
     def _check_token_count(self, m: int, name: str, got: str) -> None:
         """``m`` tokens per frame: at least one, and at least r without memory."""
@@ -299,42 +315,38 @@ class _ToyModel(ABC):
         else:
             S_new = S_raw
         # The read-out is always computed by readout() from the state itself, so that a
-        # regularizer returning the same bytes gives the same read-out bytes.
-        B_raw = self.readout(S_raw)
+        # regularizer returning the same bytes gives the same read-out bytes; where the
+        # Interaction's basis is that very computation (_head_is_readout), it is reused.
+        B_raw = B_head if self._head_is_readout else self.readout(S_raw)
         if S_new is S_raw:
             B = B_raw
         else:
             try:
                 B = self.readout(S_new)
             except ValueError as exc:  # e.g. a linear combination of bases that cancels
-                raise ValueError(
-                    f"regularizer: expected a state with a rank-{self.r} read-out, got one "
-                    f"whose read-out failed ({exc}); the model state is unchanged"
-                ) from None
+                raise self._readout_failed(exc) from None
         self._S = S_new.copy()
         return StepOutput(S_new.copy(), S_raw, B, B_raw, Y, recon, err, weights, True)
 
 
-def _finite_init(init: ArrayLike, shape: tuple[int, int]) -> Array:
-    """An initial state given by the user: a finite float64 copy of the state's shape."""
-    S0 = np.array(init, dtype=np.float64, copy=True)
-    if S0.shape != shape or not np.all(np.isfinite(S0)):
-        raise ValueError(
-            f"init: expected a finite array of shape {shape}, got shape {S0.shape}"
-            + ("" if S0.shape != shape else " with NaN or Inf")
-        )
-    return S0
+def _finite_of_shape(a: ArrayLike, shape: tuple[int, ...], name: str, what: str) -> Array:
+    """``a`` as float64 (not copied if it is), finite and of ``shape``; else a ValueError.
 
-
-def _checked_output(out: ArrayLike, shape: tuple[int, ...]) -> Array:
-    """A regularizer's output as float64, finite and of the state's shape (else ValueError)."""
-    S = np.asarray(out, dtype=np.float64)
+    ``name`` is the argument (``"init"``, ``"regularizer"``) and ``what`` the
+    word for the value in the message (``"array"``, ``"state"``).
+    """
+    S = np.asarray(a, dtype=np.float64)
     if S.shape != shape or not np.all(np.isfinite(S)):
         raise ValueError(
-            f"regularizer: expected a finite state of shape {shape}, got shape {S.shape}"
+            f"{name}: expected a finite {what} of shape {shape}, got shape {S.shape}"
             + ("" if S.shape != shape else " with NaN or Inf")
         )
     return S
+
+
+def _finite_init(init: ArrayLike, shape: tuple[int, int]) -> Array:
+    """An initial state given by the user: a finite float64 copy of the state's shape."""
+    return _finite_of_shape(np.array(init, dtype=np.float64, copy=True), shape, "init", "array")
 
 
 class ToyTracker(_ToyModel):
@@ -490,6 +502,7 @@ class ToyAttention(_ToyModel):
 
     mode = "attention"
     has_memory = True  # the residual S + A F (and the gate) carries the previous state
+    _head_is_readout = True  # _interaction's B = readout(S_new)
 
     def __init__(
         self,
@@ -552,16 +565,6 @@ class ToyAttention(_ToyModel):
 ALIGNS = ("rotation", "sign")
 #: Where a regularizer acts on :class:`ToyFactorization`'s state.
 REGULARIZE_ON = ("state", "basis")
-
-
-def _procrustes(X: Array, target: Array) -> Array:
-    """``X Q``, Q orthogonal, closest to ``target`` in Frobenius norm (orthogonal Procrustes).
-
-    ``Q = u v^T`` from ``X^T target = u s v^T``; where ``X^T target`` is singular,
-    Q on its null directions is the SVD's choice.
-    """
-    u, _, vt = np.linalg.svd(X.T @ target)
-    return X @ (u @ vt)
 
 
 class ToyFactorization(_ToyModel):
@@ -644,6 +647,7 @@ class ToyFactorization(_ToyModel):
     """
 
     mode = "factorization"
+    _head_is_readout = True  # _interaction's B = readout(L), by _polar as readout computes it
 
     def __init__(
         self,
@@ -665,6 +669,9 @@ class ToyFactorization(_ToyModel):
         shape = (self.n, self.r)
         self._S0 = np.zeros(shape) if init is None else _finite_init(init, shape)
         self._S = self._S0.copy()
+        # (L, B, H) of the last Interaction, L = B H: the basis path of _regularize
+        # reuses the factors of the very array it gets instead of a second SVD.
+        self._raw_polar: tuple[Array, Array, Array] | None = None
 
     @property
     def has_memory(self) -> bool:  # type: ignore[override]
@@ -709,11 +716,13 @@ class ToyFactorization(_ToyModel):
         s = np.where(s > self._tol * s[0], s, 0.0) if s[0] > 0 else s
         L = U[:, : self.r] * s
         if self.align == "rotation":
-            L = _procrustes(L, S)
+            L = manifold.align(L, S)
         else:
             sign = np.sign(np.sum(L * S, axis=0))
             L = L * np.where(sign == 0, 1.0, sign)
-        B = self.readout(L)
+        # readout(L) is _polar(L)[0] (L is already a float64 array of the state's shape).
+        B, H = self._polar(L)
+        self._raw_polar = (L, B, H)
         return L, F @ B, B
 
     def _regularizable(self, S_raw: Array) -> bool:
@@ -733,17 +742,16 @@ class ToyFactorization(_ToyModel):
                     "energy), so a regularizer that needs orthonormal bases must act on its "
                     "polar factor: ToyFactorization(..., regularize_on='basis')"
                 ) from exc
-            return _checked_output(out, S_raw.shape)
-        B, H = self._polar(S_raw)
-        X = _checked_output(regularizer.step(B), B.shape)
+            return _finite_of_shape(out, S_raw.shape, "regularizer", "state")
+        cached = self._raw_polar
+        B, H = cached[1:] if cached is not None and cached[0] is S_raw else self._polar(S_raw)
+        # A copy: B may also be the step's raw read-out, which the regularizer must not touch.
+        X = _finite_of_shape(regularizer.step(B.copy()), B.shape, "regularizer", "state")
         try:
             Y = manifold.orthonormalize(X)
         except ValueError as exc:
-            raise ValueError(
-                f"regularizer: expected a state with a rank-{self.r} read-out, got one whose "
-                f"read-out failed ({exc}); the model state is unchanged"
-            ) from None
-        return _procrustes(Y, B) @ H
+            raise self._readout_failed(exc) from None
+        return manifold.align(Y, B) @ H
 
 
 def make_model(
@@ -943,9 +951,10 @@ def run(
     weights: list[NDArray[Any] | None] = []
     states = np.empty((T, *model.state_shape)) if keep_states else None
     readouts = np.empty((T, model.n, model.r)) if keep_readouts else None
-    # The deviations are measured in batches of _DEV_CHUNK frames: one validated distance
-    # per batch instead of two per frame (the same values, bit for bit), with a buffer
-    # whose size does not depend on T.
+    # The deviations are measured in batches of _DEV_CHUNK frames: one distance call per
+    # batch instead of two per frame (the same values, bit for bit), with a buffer whose
+    # size does not depend on T. The truth was validated once, above; each batch of
+    # read-outs is validated once, so the distances themselves skip the checks.
     chunk = np.empty((2, min(_DEV_CHUNK, T), model.n, model.r)) if U is not None else None
     for t in range(T):
         ok = bool(vm[t])
@@ -964,8 +973,9 @@ def run(
             chunk[0, i], chunk[1, i] = out.readout, out.raw_readout
             if i == chunk.shape[1] - 1 or t == T - 1:
                 frames_done = slice(t - i, t + 1)
-                dev[frames_done] = manifold.dist_proj(chunk[0, : i + 1], U[frames_done])
-                raw_dev[frames_done] = manifold.dist_proj(chunk[1, : i + 1], U[frames_done])
+                B = manifold.check_basis(chunk[:, : i + 1], "readout")
+                dev[frames_done] = manifold.dist_proj(B[0], U[frames_done], check=False)
+                raw_dev[frames_done] = manifold.dist_proj(B[1], U[frames_done], check=False)
         recon[t] = out.recon_error
         updated[t] = out.updated
         if keep_weights:

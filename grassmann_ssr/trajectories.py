@@ -184,11 +184,6 @@ class Injector(Protocol):
         """
 
 
-def _sigma_frames(sel: NDArray[np.bool_], sigma: float) -> NDArray[np.int64]:
-    idx = np.flatnonzero(sel)
-    return idx if sigma > 0 else idx[:0]
-
-
 @dataclass(frozen=True)
 class IIDNoise:
     """Fresh isotropic tangent noise on every selected frame.
@@ -215,7 +210,9 @@ def _add_iid(
     truth: Array, drift: Drift, rng: np.random.Generator, sel: NDArray[np.bool_], sigma: float
 ) -> NDArray[np.int64]:
     """i.i.d. tangent noise of ``sigma`` on the frames ``sel`` (IIDNoise, Burst)."""
-    idx = _sigma_frames(sel, sigma)
+    idx = np.flatnonzero(sel)
+    if sigma == 0:
+        idx = idx[:0]  # no noise: no frame is touched
     if idx.size:
         drift.tangent[idx] += manifold.random_tangent(truth[idx], rng=rng, scale=sigma)
     drift.touched[idx] = True
@@ -242,13 +239,10 @@ class RandomWalk:
         sel = frame_mask(self.frames, T, f"{name}.frames")
         sigma = check_range(self.sigma, f"{name}.sigma", 0.0)
         idx = np.flatnonzero(sel)
-        steps = (
-            manifold.random_tangent(truth[idx], rng=rng, scale=sigma)
-            if idx.size
-            else np.empty((0, n, r))
-        )
         if not (idx.size and sigma > 0):
+            # No step: nothing drawn either (rng is this injector's own child generator).
             return idx[:0]
+        steps = manifold.random_tangent(truth[idx], rng=rng, scale=sigma)
         W = np.zeros((n, r))
         j = 0
         for t in range(int(idx[0]), T):

@@ -1181,3 +1181,93 @@ def test_weights_whose_leading_axes_do_not_broadcast_are_refused():
     for f in (M.mean_proj, M.karcher_mean):
         with pytest.raises(ValueError, match="Us, weights: expected leading axes"):
             f(Us, w)
+
+
+# ------------------------------------------------------- dist_proj(check=False), align
+@given(n=st.integers(2, 9), p=st.integers(1, 9), q=st.integers(1, 9),
+       seed=st.integers(0, 2**32 - 1))
+@settings(max_examples=40)
+def test_dist_proj_unchecked_equals_checked(n, p, q, seed):
+    assume(p <= n and q <= n)
+    rng = np.random.default_rng(seed)
+    U1 = M.random_point(n, p, size=3, rng=rng)
+    U2 = M.random_point(n, q, size=3, rng=rng)
+    d = M.dist_proj(U1, U2)
+    np.testing.assert_array_equal(M.dist_proj(U1, U2, check=False), d)
+    np.testing.assert_array_equal(M.dist_proj(U1[0], U2[0], check=False), d[0])
+
+
+def test_dist_proj_checks_by_default_and_checks_shapes_unchecked():
+    U = np.eye(3)[:, :1]
+    with pytest.raises(ValueError, match=r"U1: expected orthonormal columns"):
+        M.dist_proj(2 * U, U)
+    with pytest.raises(ValueError, match=r"U2: expected finite entries"):
+        M.dist_proj(U, np.full((3, 1), np.nan))
+    assert float(M.dist_proj(2 * U, U, check=False)) >= 0  # the caller's contract: no check
+    with pytest.raises(ValueError, match=r"U1, U2: expected the same ambient dimension"):
+        M.dist_proj(U, np.eye(4)[:, :1], check=False)
+    with pytest.raises(ValueError, match=r"U1: expected shape \(\.\.\., n, r\)"):
+        M.dist_proj(np.ones(3), U, check=False)
+
+
+@given(n=st.integers(1, 8), r=st.integers(1, 8), seed=st.integers(0, 2**32 - 1))
+@settings(max_examples=40)
+def test_align_is_the_orthogonal_procrustes_solution(n, r, seed):
+    assume(r <= n)
+    rng = np.random.default_rng(seed)
+    X, T = rng.standard_normal((2, n, r))
+    Y = M.align(X, T)
+    u, _, vt = np.linalg.svd(X.T @ T)
+    np.testing.assert_array_equal(Y, X @ (u @ vt))  # the same operations, the same bits
+    np.testing.assert_allclose(Y @ Y.T, X @ X.T, atol=1e-12 * max(1.0, np.abs(X).max() ** 2))
+    # No orthogonal Q does better (here: random ones).
+    best = np.linalg.norm(Y - T)
+    for Q in M.random_point(r, r, size=5, rng=rng):
+        assert best <= np.linalg.norm(X @ Q - T) + 1e-12
+    np.testing.assert_array_equal(M.align(np.stack([X, T]), np.stack([T, X]))[0], Y)
+
+
+def test_align_returns_the_target_basis_of_the_same_span():
+    rng = np.random.default_rng(8)
+    U = M.random_point(7, 3, rng=rng)
+    Q = M.random_point(3, 3, rng=rng)
+    assert_allclose(M.align(U @ Q, U), U, atol=1e-14)
+
+
+def test_align_rejects_bad_input():
+    X = np.eye(4)[:, :2]
+    with pytest.raises(ValueError, match=r"X, target: expected the same shape, got \(4, 2\) and "
+                                         r"\(4, 1\)"):
+        M.align(X, X[:, :1])
+    with pytest.raises(ValueError, match=r"target: expected finite entries"):
+        M.align(X, np.full((4, 2), np.inf))
+    with pytest.raises(TypeError, match=r"X: expected a real numeric array"):
+        M.align(X.astype(complex), X)
+
+
+# ------------------------------------------------------- numeric options of the means
+@pytest.mark.parametrize(("kwargs", "exc", "pattern"), [
+    ({"tie_rtol": -1e-3}, ValueError, r"tie_rtol: expected a finite number >= 0, got -0.001"),
+    ({"tie_rtol": np.inf}, ValueError, r"tie_rtol: expected a finite number >= 0"),
+    ({"tie_rtol": np.nan}, ValueError, r"tie_rtol: expected a finite number >= 0"),
+    ({"tie_rtol": None}, TypeError, r"tie_rtol: expected a finite number >= 0, got NoneType"),
+    ({"tie_rtol": True}, TypeError, r"tie_rtol: expected a finite number >= 0, got bool"),
+])
+def test_mean_proj_checks_tie_rtol(kwargs, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        M.mean_proj(STACK2, **kwargs)
+
+
+@pytest.mark.parametrize(("kwargs", "exc", "pattern"), [
+    ({"max_iter": 2.7}, TypeError, r"max_iter: expected an int, got float 2.7"),
+    ({"max_iter": True}, TypeError, r"max_iter: expected an int, got bool True"),
+    ({"max_iter": 0}, ValueError, r"max_iter: expected an int >= 1, got 0"),
+    ({"tol": 0.0}, ValueError, r"tol: expected a finite number > 0, got 0.0"),
+    ({"tol": np.inf}, ValueError, r"tol: expected a finite number > 0, got inf"),
+    ({"tol": np.nan}, ValueError, r"tol: expected a finite number > 0"),
+    ({"tol": [1e-9]}, TypeError, r"tol: expected a finite number > 0, got list"),
+])
+def test_karcher_mean_checks_max_iter_and_tol(kwargs, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        M.karcher_mean(STACK2, **kwargs)
+    assert M.karcher_mean(STACK2, max_iter=np.int64(3), tol=1).shape == STACK2.shape[1:]

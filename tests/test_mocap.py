@@ -349,3 +349,17 @@ def test_the_memory_sees_the_third_direction_only_through_the_turn(lam) -> None:
     ev = np.linalg.svd(res.final_state, compute_uv=False) ** 2
     c, z = 1 / (1 - lam), abs(1 / (1 - lam * np.exp(2j * delta)))
     np.testing.assert_allclose(ev, [c, (c + z) / 2, (c - z) / 2], rtol=1e-9)
+
+
+def test_scale_and_rank_rtol_are_checked_once_each() -> None:
+    S, W, _ = _deforming(8, 4, rng=10)
+    # A scale the data were divided by is > 0, given as an argument or in a file.
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match=rf"^scale: expected a finite number > 0, got {bad}"):
+            frames_from_arrays(S, W, scale=bad)
+    assert frames_from_arrays(S, W, scale=2.5).params["scale"] == 2.5
+    for bad in (1.0, 2.0, -0.5, np.nan, np.inf):
+        with pytest.raises(ValueError, match=r"^rank_rtol: expected a number in \(0, 1\), got"):
+            frames_from_arrays(S, W, rank_rtol=bad)
+    with pytest.raises(TypeError, match=r"^rank_rtol: expected a number in \(0, 1\), got None"):
+        frames_from_arrays(S, W, rank_rtol=None)

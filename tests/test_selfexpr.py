@@ -773,6 +773,24 @@ def test_rejected_step_leaves_state_unchanged(case, prefix):
         np.testing.assert_array_equal(reg.step(s), twin.step(s))
 
 
+def test_an_overflowing_combination_restores_the_slot(monkeypatch):
+    # The linear path writes x into its slot before combining; a correction that is not
+    # finite (mixed-sign weights) rejects the step, and step puts the old slot back.
+    x_big = np.full((3, 4), 1e10)
+    reg, twin = SSR(window=2), SSR(window=2)
+    for r in (reg, twin):
+        r.step(-0.99 * x_big)
+        r.step(-0.99 * x_big)
+    snap = _snapshot(reg)
+    monkeypatch.setattr(reg, "_linear", lambda c_phys, m: np.full((3, 4), np.inf))
+    with pytest.raises(ValueError, match=r"state: the correction overflows"):
+        reg.step(x_big)
+    monkeypatch.undo()
+    _assert_unchanged(reg, snap)
+    np.testing.assert_array_equal(reg.step(x_big), twin.step(x_big))
+    assert twin.last_weights.min() < 0  # mixed signs: the path that keeps a backup
+
+
 # ------------------------------------------------------------------- the house (issue: seams)
 def test_theory_moved_with_a_deprecation_warning():
     from grassmann_ssr import theory

@@ -588,3 +588,15 @@ def test_diagnose_bootstrap_of_one_block_is_the_estimate_itself():
                        ("error_variance", d.error_variance), ("ratio/raw", d.ratio["raw"]),
                        ("best_window/corrected", d.best_window["corrected"])):
         assert d.intervals[key] == (pytest.approx(point, rel=1e-12),) * 2
+
+
+def test_window_checks_name_the_argument_k():
+    # The filters and laws take the window as `k`: their messages name `k`, not `window`.
+    for call in (lambda k: ssr_filter(k), lambda k: cascade_raw_noise_gain(k, 0.5),
+                 lambda k: help_threshold(k, 16, 2)):
+        with pytest.raises(ValueError, match=r"^k: expected an int >= 1, got 0$"):
+            call(0)
+        with pytest.raises(TypeError, match=r"^k: expected an int >= 1, got 2.0$"):
+            call(2.0)
+        with pytest.raises(TypeError, match=r"^k: expected an int >= 1, got True$"):
+            call(True)

@@ -779,3 +779,39 @@ def test_both_ssr_variants_run_on_the_factorization() -> None:
                                          r"orthonormal columns.*regularize_on='basis'"):
         run(ToyFactorization(15, 3, lam=0.8, rng=1), views,
             SSR(affinity="projection", combine="projector"), truth=truth)
+
+
+@pytest.mark.parametrize(("mode", "on"), [(mode, "state") for mode in MODES]
+                         + [("factorization", "basis")])
+def test_the_raw_readout_is_readout_of_the_raw_state_byte_for_byte(mode, on):
+    # step reuses the Interaction's basis as the raw read-out only where it is readout()'s own
+    # computation on the same array: the bytes must be those of readout(raw_state).
+    kw = {"regularize_on": on, "lam": 0.8} if mode == "factorization" else {}
+    model = make_model(mode, 8, 2, rng=1, **kw)
+    reg = SSR(window=4, affinity="projection", combine="projector") if on == "basis" else SSR(4)
+    tr = make_trajectory("smooth", 8, 2, 12, rng=0, speed=0.02)
+    fr = frames(tr, 16, 0.05, rng=2)
+    model.reset()
+    for t in range(12):
+        out = model.step(fr.tokens[t], regularizer=reg if t % 2 else None)
+        assert out.raw_readout.tobytes() == model.readout(out.raw_state).tobytes()
+        assert out.readout.tobytes() == model.readout(out.state).tobytes()
+
+
+def test_a_regularizer_cannot_touch_the_raw_readout_through_its_input():
+    # regularize_on="basis" hands the regularizer a copy of the polar factor, which is also
+    # the step's raw read-out: a regularizer that writes into its input changes neither.
+    class Scribbler(Identity):
+        def step(self, state):
+            out = super().step(state)
+            state[...] = 0.0
+            return out
+
+    tr = make_trajectory("smooth", 8, 3, 6, rng=0, speed=0.02)
+    fr = frames(tr, 16, 0.05, rng=2)
+    plain = run(ToyFactorization(8, 3, regularize_on="basis", rng=1), fr, Identity(),
+                keep_readouts=True)
+    scribbled = run(ToyFactorization(8, 3, regularize_on="basis", rng=1), fr, Scribbler(),
+                    keep_readouts=True)
+    np.testing.assert_array_equal(scribbled.raw_deviations, plain.raw_deviations)
+    np.testing.assert_array_equal(scribbled.readouts, plain.readouts)

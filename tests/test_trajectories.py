@@ -517,3 +517,21 @@ def test_a_new_injector_is_one_class() -> None:
     ref = make_trajectory("smooth", 6, 2, 10, rng=4,
                           drift=[IIDNoise(0.0), IIDNoise(0.05, frames=slice(0, None, 3))])
     np.testing.assert_array_equal(tr.observed, ref.observed)
+
+
+def test_a_still_random_walk_draws_nothing():
+    # sigma = 0 returns before drawing: the injector's generator is left as it was.
+    from grassmann_ssr.trajectories import Drift
+
+    truth = make_trajectory("smooth", 6, 2, 12, rng=0).truth
+    rng = np.random.default_rng(5)
+    state = rng.bit_generator.state
+    drift = Drift.none(truth)
+    touched = RandomWalk(0.0).apply(truth, drift, rng, "drift[0]")
+    assert touched.size == 0 and touched.dtype == np.int64
+    assert rng.bit_generator.state == state
+    assert not drift.touched.any() and not drift.tangent.any()
+    # A moving walk still draws its steps, and touches every frame from its first one on.
+    touched = RandomWalk(0.01, frames=[4, 7]).apply(truth, drift, rng, "drift[0]")
+    np.testing.assert_array_equal(touched, np.arange(4, 12))
+    assert rng.bit_generator.state != state
