@@ -103,8 +103,7 @@ def parser() -> study_cli.StudyParser:
             "Sweep drift scenarios, drift levels, windows and regularizers (none, FuseAlpha, "
             "SSR with each affinity and combine mode) in the open loop and in the toy "
             "recurrent models' closed loops; write results.csv, summary.md and figures. "
-            "Studies and claims: docs/experiments.md. Exit codes: 0 done, 2 usage error or "
-            "refused --out, 130 interrupted (the whole rows are kept; --resume continues)."
+            "Studies and claims: docs/experiments.md. " + study_cli.EXIT_CODES
         ),
     )
     study_cli.add_run_flags(p, default_out=DEFAULT_OUT, quick_out=QUICK_OUT,

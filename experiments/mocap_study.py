@@ -69,9 +69,7 @@ def parser() -> study_cli.StudyParser:
             "Stream real motion (NRSfM mocap sequences) through a factorization with "
             "exponential forgetting, tune its memory, and compare SSR (dot and Grassmann, "
             "both feeds) and FuseAlpha against the tuned model; write results.csv, summary.md "
-            "and figures. Model and results: docs/real_motion.md. Exit codes: 0 done, 2 usage "
-            "error or refused --out, 130 interrupted (the whole rows are kept; --resume "
-            "continues)."
+            "and figures. Model and results: docs/real_motion.md. " + study_cli.EXIT_CODES
         ),
     )
     p.add_argument("--data", nargs="+", default=None, metavar="PATH",

@@ -109,6 +109,11 @@ R = TypeVar("R")
 LOCK_NAME = ".lock"
 
 
+#: The last sentence of a study script's description: what its exit codes mean.
+EXIT_CODES = ("Exit codes: 0 done, 2 usage error or refused --out, 130 interrupted (the whole "
+              "rows are kept; --resume continues).")
+
+
 class UsageError(ValueError):
     """Bad input, found before any work: :func:`run_main` prints it as one line, exit 2."""
 
