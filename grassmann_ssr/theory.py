@@ -19,9 +19,11 @@ Filter, ssr_filter, exponential_filter, feedback, total_filter, cascade_raw_nois
     their cascade and feedback, lag and exact noise gain (T1, T3, T4).
 memory_from_step_response
     A nonlinear model's effective (lag-matched) exponential memory (T6).
-diagnose, Diagnosis
+diagnose, Diagnosis, diagnose_distances, block_bootstrap_indices
     Speed, noise and memory from a state stream alone, and the predicted
-    effect of SSR on it (T7, T8).
+    effect of SSR on it (T7, T8); the same from lagged squared distances
+    computed elsewhere (a stream too large for memory), and the moving-block
+    bootstrap it uses.
 
 References
 ----------
@@ -57,8 +59,10 @@ __all__ = [
     "METRICS",
     "Diagnosis",
     "Filter",
+    "block_bootstrap_indices",
     "cascade_raw_noise_gain",
     "diagnose",
+    "diagnose_distances",
     "exponential_filter",
     "feedback",
     "help_threshold",
@@ -1058,17 +1062,151 @@ def diagnose(
     X, metric = _stream(states, metric)
     T = X.shape[0]
     max_lag = min(64, T // 4) if max_lag is None else check_int(max_lag, "max_lag")
+    _check_lags(max_lag, T)
+    # The options are checked before the distances, the costly part, are computed.
+    n_boot = check_int(n_boot, "n_boot", 0)
+    block = None if block is None else check_int(block, "block", 1)
+    g = as_generator(rng)
+    s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
+    return diagnose_distances(_sq_distances(X, max_lag, metric), metric=metric,
+                              coordinates=s, n_boot=n_boot, block=block, rng=g)
+
+
+def _check_lags(max_lag: int, T: int) -> None:
+    """``max_lag`` of at least 4, and a stream of at least ``2 * max_lag`` states."""
     if max_lag < 4:
         raise ValueError(f"max_lag: expected at least 4 lags, got {max_lag} (a stream of "
                          f"{T} states gives T // 4 = {T // 4}; record at least 16)")
     if T < 2 * max_lag:
         raise ValueError(f"states: expected at least 2 * max_lag = {2 * max_lag} states for "
                          f"lags up to {max_lag}, got {T}")
+
+
+def block_bootstrap_indices(m: int, block: int, n_boot: int, rng: Any = 0) -> Array:
+    """Column indices of a moving-block bootstrap of a series of ``m`` times.
+
+    Each replicate is ``ceil(m / block)`` blocks of ``block`` consecutive
+    times, each starting at a uniform position in ``[0, m - block]``,
+    concatenated and cut to ``m`` (Kunsch 1989 [1]_).
+
+    Parameters
+    ----------
+    m : int
+        Length of the series (at least 1).
+    block : int
+        Block length, ``1 <= block <= m``.
+    n_boot : int
+        Number of replicates (at least 0).
+    rng : numpy.random.Generator, int or None, optional
+        Source of the randomness (default 0: reproducible).
+
+    Returns
+    -------
+    ndarray of int, shape (n_boot, m)
+
+    Raises
+    ------
+    ValueError
+        ``m < 1``, ``block`` outside ``[1, m]``, ``n_boot < 0``.
+
+    References
+    ----------
+    .. [1] H. R. Kunsch, "The jackknife and the bootstrap for general
+       stationary observations", Ann. Statist. 17(3), 1989,
+       doi:10.1214/aos/1176347265.
+
+    Examples
+    --------
+    >>> idx = block_bootstrap_indices(10, 4, 2, rng=0)
+    >>> idx.shape
+    (2, 10)
+    >>> bool(np.all(np.diff(idx[:, :4], axis=1) == 1))   # a block is consecutive times
+    True
+    """
+    m = check_int(m, "m", 1)
+    block = check_int(block, "block", 1)
+    if block > m:
+        raise ValueError(f"block: expected at most m = {m}, got {block}")
     n_boot = check_int(n_boot, "n_boot", 0)
     g = as_generator(rng)
-    D = _sq_distances(X, max_lag, metric)
+    n_blocks = -(-m // block)
+    out = np.empty((n_boot, m), dtype=np.intp)
+    for i in range(n_boot):
+        starts = g.integers(0, m - block + 1, size=n_blocks)
+        out[i] = (starts[:, None] + np.arange(block)[None, :]).reshape(-1)[:m]
+    return out
+
+
+def diagnose_distances(
+    sq_distances: ArrayLike,
+    *,
+    metric: str = "frobenius",
+    coordinates: int | None = None,
+    n_boot: int = 200,
+    block: int | None = None,
+    rng: Any = 0,
+) -> Diagnosis:
+    r""":func:`diagnose` from the stream's lagged squared distances, computed elsewhere.
+
+    For a stream too large to hold in memory: the caller computes
+    ``D[l - 1, t] = d(S_t, S_(t+l))^2`` chunk by chunk (for example
+    :mod:`grassmann_ssr.streams`), and this function fits and bootstraps it
+    exactly as :func:`diagnose` does. ``diagnose(states, ...)`` is this
+    function applied to the distances of ``states``.
+
+    Parameters
+    ----------
+    sq_distances : array_like, shape (max_lag, m)
+        Row ``l - 1`` holds the squared distances at lag ``l`` from the
+        states ``t = 0, ..., m - 1`` (a stream of ``T = m + max_lag`` states).
+        Finite and non-negative; ``max_lag >= 4`` and ``m >= max_lag``.
+    metric : {"projection", "frobenius"}, optional
+        The distance the rows hold (reported in the result).
+    coordinates : int, optional
+        ``s = r (n - r)`` for a stream of bases of G(n, r), which gives
+        ``sigma``; None for other states.
+    n_boot, block, rng
+        As in :func:`diagnose`.
+
+    Returns
+    -------
+    Diagnosis
+
+    Raises
+    ------
+    ValueError
+        A shape other than ``(max_lag, m)`` with ``max_lag >= 4`` and
+        ``m >= max_lag``, a negative or non-finite distance, a bad option.
+
+    Examples
+    --------
+    >>> from grassmann_ssr import trajectories
+    >>> tr = trajectories.make_trajectory("smooth", 16, 2, 600, rng=0, speed=0.002,
+    ...                                   drift=[trajectories.IIDNoise(0.01)])
+    >>> X = tr.observed.reshape(600, -1)
+    >>> D = np.stack([np.sum((X[l:l + 536] - X[:536]) ** 2, axis=1) for l in range(1, 65)])
+    >>> d = diagnose_distances(D, n_boot=0)
+    >>> d.best_window["raw"] == diagnose(tr.observed, metric="frobenius", n_boot=0
+    ...                                  ).best_window["raw"]
+    True
+    """
+    D = np.asarray(sq_distances)
+    if D.dtype.kind not in "fiu":
+        raise TypeError(f"sq_distances: expected real numbers, got dtype {D.dtype}")
+    D = D.astype(np.float64, copy=False)
+    if D.ndim != 2:
+        raise ValueError(f"sq_distances: expected shape (max_lag, m), got {D.shape}")
+    max_lag, m = D.shape
+    _check_lags(max_lag, m + max_lag)
+    if not np.all(np.isfinite(D)) or np.any(D < 0):
+        raise ValueError("sq_distances: expected finite, non-negative squared distances")
+    metric = choice(metric, METRICS[1:], "metric")
+    if coordinates is not None:
+        coordinates = check_int(coordinates, "coordinates", 1)
+    n_boot = check_int(n_boot, "n_boot", 0)
+    g = as_generator(rng)
+    T = m + max_lag
     lags = np.arange(1, max_lag + 1, dtype=np.float64)
-    s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
 
     def estimate(gamma: Array) -> tuple[dict, Array]:
         v2, c, beta, fitted = _fit_variogram(lags, gamma)
@@ -1081,15 +1219,9 @@ def diagnose(
     est, fitted = estimate(gamma)
     intervals: dict = {}
     if n_boot:
-        m = D.shape[1]
         b = max(max_lag, round(T ** (1 / 3))) if block is None else check_int(block, "block", 1)
-        b = min(b, m)
-        n_blocks = -(-m // b)
-        reps = []
-        for _ in range(n_boot):
-            starts = g.integers(0, m - b + 1, size=n_blocks)
-            idx = (starts[:, None] + np.arange(b)[None, :]).reshape(-1)[:m]
-            reps.append(estimate(D[:, idx].mean(axis=1))[0])
+        reps = [estimate(D[:, idx].mean(axis=1))[0]
+                for idx in block_bootstrap_indices(m, min(b, m), n_boot, g)]
         for key in est:
             vals = np.array([rep[key] for rep in reps], dtype=np.float64)
             with np.errstate(invalid="ignore"):
@@ -1109,7 +1241,7 @@ def diagnose(
     return Diagnosis(
         speed=est["speed"],
         noise=est["noise"],
-        sigma=math.sqrt(est["noise"] / s) if s else None,
+        sigma=math.sqrt(est["noise"] / coordinates) if coordinates else None,
         memory=est["memory"],
         error_variance=est["error_variance"],
         intervals=intervals,

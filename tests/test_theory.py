@@ -600,3 +600,61 @@ def test_window_checks_name_the_argument_k():
             call(2.0)
         with pytest.raises(TypeError, match=r"^k: expected an int >= 1, got True$"):
             call(True)
+
+
+def test_diagnose_distances_is_diagnose_from_distances_computed_by_hand():
+    # The distances of a stream of bases, by an explicit loop over lags and times (r minus
+    # the squared Frobenius norm of A^T B): the fit and bootstrap give diagnose's result.
+    from grassmann_ssr.theory import block_bootstrap_indices, diagnose_distances
+
+    X, _ = _exp_stream(4, 300, 8, 2, 0.01, 0.002, 0.4)
+    max_lag, m = 12, 300 - 12
+    D = np.array([[2.0 - np.sum((X[t].T @ X[t + lag]) ** 2) for t in range(m)]
+                  for lag in range(1, max_lag + 1)])
+    want = diagnose(X, max_lag=max_lag, n_boot=20, rng=5)
+    got = diagnose_distances(D, metric="projection", coordinates=2 * 6, n_boot=20, rng=5)
+    assert got.metric == want.metric == "projection"
+    assert got.best_window == want.best_window and got.identifiable == want.identifiable
+    for name in ("speed", "noise", "sigma", "memory", "error_variance"):
+        assert getattr(got, name) == pytest.approx(getattr(want, name), rel=1e-9), name
+    for key, (lo, hi) in want.intervals.items():
+        assert got.intervals[key] == (pytest.approx(lo, rel=1e-9), pytest.approx(hi, rel=1e-9))
+    np.testing.assert_allclose(got.variogram, want.variogram, rtol=1e-12)
+    # Without coordinates there is no per-coordinate sigma.
+    assert diagnose_distances(D, n_boot=0).sigma is None
+    for bad, err, msg in [
+        (D[0], ValueError, r"^sq_distances: expected shape \(max_lag, m\), got \(288,\)$"),
+        (D[:3], ValueError, r"^max_lag: expected at least 4 lags, got 3"),
+        (D[:, :5], ValueError, r"^states: expected at least 2 \* max_lag = 24 states"),
+        (-D, ValueError, r"^sq_distances: expected finite, non-negative"),
+        (np.where(D > D.mean(), np.nan, D), ValueError, r"^sq_distances: expected finite"),
+        (D.astype(str), TypeError, r"^sq_distances: expected real numbers"),
+    ]:
+        with pytest.raises(err, match=msg):
+            diagnose_distances(bad)
+    with pytest.raises(ValueError, match=r"^metric: "):
+        diagnose_distances(D, metric="auto")
+    with pytest.raises(ValueError, match=r"^coordinates: "):
+        diagnose_distances(D, coordinates=0)
+    assert block_bootstrap_indices(5, 5, 2).tolist() == [[0, 1, 2, 3, 4]] * 2
+
+
+def test_block_bootstrap_indices_are_blocks_of_consecutive_times():
+    from grassmann_ssr.theory import block_bootstrap_indices
+
+    m, b = 23, 5
+    idx = block_bootstrap_indices(m, b, 400, rng=1)
+    assert idx.shape == (400, m) and idx.dtype.kind == "i"
+    starts = idx[:, ::b]  # each block begins at a multiple of b; the last one is cut
+    assert starts.min() == 0 and starts.max() == m - b  # every start in [0, m - b] is drawn
+    for j in range(1, b):
+        cols = idx[:, j::b]
+        np.testing.assert_array_equal(cols, starts[:, : cols.shape[1]] + j)
+    # The same seed gives the same replicates; no replicate is empty.
+    np.testing.assert_array_equal(idx, block_bootstrap_indices(m, b, 400, rng=1))
+    assert block_bootstrap_indices(m, b, 0).shape == (0, m)
+    for args, msg in [((0, 1, 1), r"^m: "), ((5, 0, 1), r"^block: "),
+                      ((5, 6, 1), r"^block: expected at most m = 5, got 6$"),
+                      ((5, 2, -1), r"^n_boot: ")]:
+        with pytest.raises(ValueError, match=msg):
+            block_bootstrap_indices(*args)
