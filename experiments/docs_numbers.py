@@ -91,7 +91,8 @@ from __future__ import annotations
 import math
 import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -99,6 +100,7 @@ from typing import Any
 
 import numpy as np
 
+import cross_machine
 import study_cli
 import sweep_io
 from mocap_cells import SCHEMA, MocapConfig, best_lams, under_smoothed
@@ -109,7 +111,7 @@ from sweep_plan import SweepConfig, build_cells, quick_config
 from sweep_stats import Ratio, Table, paired_ratio
 
 __all__ = ["MARKER", "MOCAP_STORED", "STORED", "MocapNumbers", "Numbers", "doc_files", "main",
-           "render"]
+           "printed", "render"]
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The stored results folder of the default run, relative to the repository.
@@ -124,6 +126,35 @@ MARKER = re.compile(r"<!--=(?P<expr>[^\n]*?)-->(?P<text>[^\n]*?)<!--/-->")
 
 class ExpressionError(ValueError):
     """A marker's expression that cannot be evaluated (the message says why)."""
+
+
+#: The factor every measured value is multiplied by before it is printed: 1, except while
+#: :func:`render` makes the texts of values moved within the cross-machine tolerance.
+_scale = 1.0
+
+
+@contextmanager
+def _moved(rel: float) -> Iterator[None]:
+    """Print every measured value times ``1 + rel`` inside the block."""
+    global _scale
+    old, _scale = _scale, 1.0 + rel
+    try:
+        yield
+    finally:
+        _scale = old
+
+
+def printed(x: float, spec: str) -> str:
+    """A measured value as the docs print it: ``format(x, spec)``, or ``x`` moved first
+    while :func:`render` tries the texts within the tolerance (counts and windows are
+    printed with their own specs and never moved).
+
+    >>> printed(0.4968, ".2f")
+    '0.50'
+    """
+    if isinstance(x, (int, np.integer)):  # a count: exact on every machine
+        return format(x, spec)
+    return format(x * _scale, spec)
 
 
 def _split(args: str) -> list[str]:
@@ -303,13 +334,18 @@ class Numbers:
             return got
         if isinstance(got, Ratio):
             if name in ("ci", "recall_ci"):
-                return f"{got.value:{spec}} [{got.low:{spec}}, {got.high:{spec}}]"
+                return _interval(got, spec)
             got = got.value
         if name == "best_window":
             return f"{got:.0f}"
         if not math.isfinite(got):
             raise ExpressionError(f"{expr} is not a finite number ({got})")
-        return format(got, spec)
+        return printed(got, spec)
+
+
+def _interval(r: Ratio, spec: str) -> str:
+    """``value [low, high]``."""
+    return f"{printed(r.value, spec)} [{printed(r.low, spec)}, {printed(r.high, spec)}]"
 
 
 def _formatted(got: Any, spec: str | None, expr: str, interval: bool = False) -> str:
@@ -321,12 +357,12 @@ def _formatted(got: Any, spec: str | None, expr: str, interval: bool = False) ->
     if isinstance(got, Ratio):
         if interval:
             if got.n < 2:  # a deterministic run: no interval to give
-                return format(got.value, spec)
-            return f"{got.value:{spec}} [{got.low:{spec}}, {got.high:{spec}}]"
+                return printed(got.value, spec)
+            return _interval(got, spec)
         got = got.value
     if not math.isfinite(got):
         raise ExpressionError(f"{expr} is not a finite number ({got})")
-    return format(got, spec)
+    return printed(got, spec)
 
 
 @dataclass
@@ -420,6 +456,11 @@ class MocapNumbers:
 def render(text: str, numbers: Numbers, where: str = "") -> tuple[str, list[str]]:
     """``text`` with every marked text rewritten; and the markers whose text changed.
 
+    A marked text that another machine wrote is kept when it is what these
+    results print after a move within the cross-machine tolerance
+    (``cross_machine.RTOL``): a last digit flipped at a rounding boundary is not
+    a change.
+
     Raises
     ------
     ExpressionError
@@ -433,7 +474,18 @@ def render(text: str, numbers: Numbers, where: str = "") -> tuple[str, list[str]
             new = numbers.value(m["expr"])
         except ExpressionError as exc:
             raise ExpressionError(f"{where}:{line}: {exc}") from None
+
+        def moved() -> list[str]:
+            texts = []
+            for rel in (-cross_machine.RTOL, cross_machine.RTOL):
+                with _moved(rel):
+                    texts.append(numbers.value(m["expr"]))
+            return texts
+
         if new != m["text"]:
+            if not cross_machine.printed_differences(new, m["text"], name=where,
+                                                     alternatives=moved):
+                return m[0]
             changed.append(f"{where}:{line}: {m['expr']} is {new!r}, the text says "
                            f"{m['text']!r}")
         return f"<!--={m['expr']}-->{new}<!--/-->"

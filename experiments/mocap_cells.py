@@ -74,7 +74,8 @@ COLUMNS = ("cell_id", "phase", "sequence", "condition", "lam", "regularizer", "w
            "seed", "F", "P", "dev_mean", "dev_final", "msd", "shape_err", "truth_speed",
            "n_degenerate")
 SCHEMA = sweep_io.Schema(COLUMNS, frozenset(COLUMNS) - {"cell_id", "phase", "sequence",
-                                                         "condition", "regularizer"})
+                                                         "condition", "regularizer"},
+                         frozenset(COLUMNS[COLUMNS.index("dev_mean"):]))
 #: The regularizer of the tune phase's ratio-against-lam curve (the paper's operator with
 #: the better feed of the drift sweep).
 CURVE_REG, CURVE_WINDOW = "ssr dot raw", 8

@@ -88,15 +88,18 @@ NUMERIC = frozenset(COLUMNS) - {
 
 @dataclass(frozen=True)
 class Schema:
-    """The columns of a study's ``results.csv`` (the first must be ``cell_id``) and which
-    of them hold numbers (read back as float)."""
+    """The columns of a study's ``results.csv`` (the first must be ``cell_id``), which
+    of them hold numbers (read back as float), and which of those a run measures (the
+    others its configuration sets: they are printed alike on every machine, while a
+    measurement may differ in its last bits, ``cross_machine``)."""
 
     columns: tuple[str, ...]
     numeric: frozenset[str]
+    measured: frozenset[str] = frozenset()
 
 
 #: The drift sweep's rows.
-SWEEP = Schema(COLUMNS, NUMERIC)
+SWEEP = Schema(COLUMNS, NUMERIC, frozenset(COLUMNS[COLUMNS.index("dev_mean"):]))
 
 
 class ResumeError(ValueError):

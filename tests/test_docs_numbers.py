@@ -11,7 +11,7 @@ cores), compared byte for byte.
 
 from __future__ import annotations
 
-import csv
+import hashlib
 import os
 import re
 import shutil
@@ -24,6 +24,7 @@ import pytest
 from matplotlib import image as mpimg
 from PIL import Image
 
+import cross_machine
 import docs_numbers
 import sweep_io
 from sweep_plan import SweepConfig, build_cells
@@ -97,32 +98,198 @@ def _software(png: Path) -> str:
         return str(im.info.get("Software", ""))
 
 
-def test_the_stored_summary_and_figures_are_what_the_report_makes(tmp_path: Path) -> None:
-    out = tmp_path / "report"
-    out.mkdir()
-    for name in RUN_FILES:
-        shutil.copy(STORED / name, out / name)
-    proc = subprocess.run([sys.executable, "-c", _REPORT_ONLY, "--report-only", "--out",
-                           str(out)], cwd=ROOT, env=_env(), capture_output=True, text=True,
-                          timeout=300)
+def _report(folder: Path, *extra: str) -> subprocess.CompletedProcess:
+    """``--report-only`` on ``folder`` in a process where running a cell fails."""
+    proc = subprocess.run([sys.executable, "-c", _REPORT_ONLY, "--report-only", *extra,
+                           "--out", str(folder)], cwd=ROOT, env=_env(), capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
-    assert (out / "summary.md").read_bytes() == (STORED / "summary.md").read_bytes(), (
-        REMAKE_REPORT)
+    return proc
+
+
+def _copy_run(src: Path, dst: Path) -> Path:
+    dst.mkdir(parents=True)
+    for name in RUN_FILES:
+        shutil.copy(src / name, dst / name)
+    return dst
+
+
+def _moved_summaries(scratch: Path, src: Path = STORED) -> list[str]:
+    """The summaries of the stored results moved up and down within the tolerance."""
+    texts = []
+    for direction in (1, -1):
+        moved = cross_machine.nudged_copy(src, scratch / f"moved{direction:+d}", sweep_io.SWEEP,
+                                          direction=direction)
+        _report(moved, "--no-figures")
+        texts.append((moved / "summary.md").read_text(encoding="utf-8"))
+    return texts
+
+
+def report_differences(made: Path, stored: Path, scratch: Path) -> list[cross_machine.Difference]:
+    """How a report made from ``stored``'s results (in ``made``) disagrees with ``stored``'s
+    own summary and figures, under the cross-machine contract (docs/experiments.md)."""
+    diffs = cross_machine.printed_differences(
+        (made / "summary.md").read_text(encoding="utf-8"),
+        (stored / "summary.md").read_text(encoding="utf-8"),
+        name="summary.md", alternatives=lambda: _moved_summaries(scratch, stored))
+    names = sorted(p.name for p in (made / "figures").glob("*.png"))
+    want = sorted(p.name for p in (stored / "figures").glob("*.png"))
+    if names != want:
+        diffs.append(cross_machine.Difference("figures", f"{names} against {want}"))
+    for name in sorted(set(names) & set(want)):
+        new, old = made / "figures" / name, stored / "figures" / name
+        if _software(old) == _software(new):  # the same matplotlib: the same picture
+            diffs += cross_machine.image_differences(new, old)
+        else:  # another version hints and places text a little differently
+            a, b = mpimg.imread(new), mpimg.imread(old)
+            if a.shape != b.shape or float(np.mean(np.abs(a - b))) >= 0.02:
+                diffs.append(cross_machine.Difference(
+                    name, f"drawn by {_software(new)!r}, stored by {_software(old)!r}, and "
+                          f"not the same picture"))
+    return diffs
+
+
+def _last_bit(a: np.ndarray, toward: float) -> np.ndarray:
+    """Every float of ``a`` that is not a whole number (a count, a flag) one ulp moved."""
+    if a.dtype.kind != "f":
+        return a
+    return np.where(a == np.round(a), a, np.nextafter(a, toward))
+
+
+@pytest.fixture(scope="module")
+def remade(tmp_path_factory) -> dict[str, Path]:
+    """Reports made from the stored results: as stored, with last-bit noise, with a change.
+
+    ``noise``: every measured float of ``results.csv`` and ``arrays.npz`` moved by
+    one ulp (``np.nextafter``), as another machine's last bits would. ``changed``: one
+    measurement of the main study 1 % higher, and the memory study's step
+    responses (the memory figure's curves) moved by up to 0.05.
+    """
+    base = tmp_path_factory.mktemp("remade")
+    out = {"stored": _copy_run(STORED, base / "stored")}
+    noise = _copy_run(STORED, base / "noise")
+    rows = sweep_io.read_rows(STORED / "results.csv")
+    with open(noise / "results.csv", "w", encoding="utf-8", newline="") as f:
+        f.write(sweep_io.header())
+        for row in rows:
+            for col in sorted(sweep_io.SWEEP.measured):
+                if not row[col].is_integer():  # not a count
+                    row[col] = float(np.nextafter(row[col], np.inf))
+            f.write(sweep_io.format_row(row))
+    arrays = sweep_io.read_npz(STORED / "arrays.npz")
+    sweep_io.write_npz(noise / "arrays.npz", {k: _last_bit(v, np.inf) for k, v in arrays.items()})
+    out["noise"] = noise
+    changed = _copy_run(STORED, base / "changed")
+    rows = sweep_io.read_rows(STORED / "results.csv")
+    target = next(r for r in rows if r["study"] == "main" and r["loop"] == "open"
+                  and r["drift"] == "iid" and r["regularizer"] == "ssr(dot,linear,raw)")
+    target["dev_mean"] *= 1.01
+    with open(changed / "results.csv", "w", encoding="utf-8", newline="") as f:
+        f.write(sweep_io.header())
+        for row in rows:
+            f.write(sweep_io.format_row(row))
+    # A bump of up to 0.05 that keeps each response's start and its settled value of 1.
+    sweep_io.write_npz(changed / "arrays.npz", {
+        k: v + 0.2 * v * (1 - v) if k.endswith("/step_response") else v
+        for k, v in arrays.items()})
+    out["changed"] = changed
+    out["stdout"] = _report(out["stored"]).stdout
+    for name in ("noise", "changed"):
+        _report(out[name])
+    out["scratch"] = base
+    return out
+
+
+def test_the_stored_summary_and_figures_are_what_the_report_makes(remade) -> None:
+    diffs = report_differences(remade["stored"], STORED, remade["scratch"] / "s")
+    assert not diffs, f"{cross_machine.describe(diffs)}; {REMAKE_REPORT}"
     # What the terminal shows of the default run: one line per claim, each under 100.
-    lines = proc.stdout.splitlines()
+    lines = remade["stdout"].splitlines()
     verdicts = lines[: lines.index("")]
     assert verdicts[0].startswith("claim  verdict") and len(verdicts) == 9  # 8 claims
     assert all(len(ln) < 100 for ln in verdicts), max(verdicts, key=len)
-    made = sorted(p.name for p in (out / "figures").glob("*.png"))
-    assert made == sorted(p.name for p in (STORED / "figures").glob("*.png"))
-    for name in made:
-        new, old = out / "figures" / name, STORED / "figures" / name
-        if _software(old) == _software(new):  # the same matplotlib: the same bytes
-            assert new.read_bytes() == old.read_bytes(), f"{name}: {REMAKE_REPORT}"
-        else:  # another version draws text a little differently: the same picture
-            a, b = mpimg.imread(new), mpimg.imread(old)
-            assert a.shape == b.shape, f"{name}: {REMAKE_REPORT}"
-            assert float(np.mean(np.abs(a - b))) < 0.02, f"{name}: {REMAKE_REPORT}"
+
+
+def test_last_bit_noise_in_the_stored_results_passes_the_report_check(remade) -> None:
+    # Every stored float one ulp up: what another machine's arithmetic does to the inputs
+    # of the report. The summary and figures made from them still pass.
+    diffs = report_differences(remade["noise"], STORED, remade["scratch"] / "n")
+    assert not diffs, cross_machine.describe(diffs)
+
+
+def test_a_real_change_fails_the_report_check_and_says_where(remade) -> None:
+    diffs = report_differences(remade["changed"], STORED, remade["scratch"] / "c")
+    text = cross_machine.describe(diffs, limit=50)
+    # The one deviation 1 % higher moves its setting's ratio over five seeds by 0.2 %: the
+    # summary prints another number, and the line is named...
+    assert re.search(r"summary\.md:\d+: prints \d\.\d+ against \d\.\d+", text), text
+    # ...and the memory figure's curves move: the file, the region and the size are named.
+    memory = [d for d in diffs if d.where.endswith("memory.png")]
+    assert len(memory) == 1, text
+    assert re.fullmatch(r"\d+ of \d+ channel values differ \(largest \d+ levels of 255; "
+                        r"allowed 2, and at most 0\.5% of them\) in rows \d+ to \d+, "
+                        r"columns \d+ to \d+", memory[0].what), memory[0].what
+
+
+OTHER_MACHINE = ROOT.parent / "shared" / "data" / "other-machine"
+#: The stored figures that the other machine's copies were remade from (their sha256).
+OTHER_MACHINE_PAIRS = {
+    "memory.png": "98c2e64e24715162158d70103e03279c95dff45afffd0c87d9bcc04ef8a57652",
+    "phase_attention.png": "6b4ead6cd9287c520cf662c4cfa499f5194870d59d2840dfd1f0ae54502c68b3",
+}
+
+
+OTHER_MACHINE_SUMMARY = "52ddd84279c8f0dd4fa87fd03e41f15785673f086041e916577569950c532a0b"
+
+
+def test_figures_remade_on_another_machine_pass_and_a_moved_pixel_block_fails(
+        tmp_path: Path) -> None:
+    # A real pair: the report remade on an AMD EPYC (OpenBLAS Haswell kernel) from the stored
+    # results; its figures differ from the stored ones in their bytes, by one level of 255
+    # in a few dozen channel values. Where the shared copy is absent, the same kind of
+    # difference is made here: one pixel one level off.
+    pairs = []
+    for name, digest in OTHER_MACHINE_PAIRS.items():
+        stored = STORED / "figures" / name
+        theirs = OTHER_MACHINE / name
+        if theirs.is_file() and hashlib.sha256(stored.read_bytes()).hexdigest() == digest:
+            assert theirs.read_bytes() != stored.read_bytes()
+            pairs.append((theirs, stored))
+    stored = STORED / "figures" / "memory.png"
+    with Image.open(stored) as im:
+        px = np.asarray(im.convert("RGBA")).copy()
+    one = px.copy()
+    one[100, 200, 0] = one[100, 200, 0] ^ 1  # one channel of one pixel, one level
+    Image.fromarray(one).save(tmp_path / "one_level.png")
+    pairs.append((tmp_path / "one_level.png", stored))
+    for new, old in pairs:
+        assert not cross_machine.image_differences(new, old), new
+    # Three levels in one pixel, or a block of the picture moved, fail, and say where.
+    three = px.copy()
+    three[100, 200, :3] = np.clip(three[100, 200, :3].astype(int) - 3, 0, 255)
+    Image.fromarray(three).save(tmp_path / "three.png")
+    diffs = cross_machine.image_differences(tmp_path / "three.png", stored)
+    assert len(diffs) == 1 and "in rows 100 to 100, columns 200 to 200" in diffs[0].what, diffs
+    moved = px.copy()
+    moved[50:150, 300:600] = px[52:152, 300:600]  # a band of the plot two pixels up
+    Image.fromarray(moved).save(tmp_path / "moved.png")
+    diffs = cross_machine.image_differences(tmp_path / "moved.png", stored)
+    assert len(diffs) == 1 and str(tmp_path / "moved.png") in str(diffs[0]), diffs
+    Image.fromarray(px[:-1]).save(tmp_path / "smaller.png")
+    diffs = cross_machine.image_differences(tmp_path / "smaller.png", stored)
+    assert diffs and "size 1265 x 505 px against 1265 x 506 px" in diffs[0].what, diffs
+
+
+def test_the_other_machines_summary_passes() -> None:
+    theirs, ours = OTHER_MACHINE / "summary.md", STORED / "summary.md"
+    if not theirs.is_file():
+        pytest.skip(f"the other machine's summary is not at {OTHER_MACHINE}")
+    if hashlib.sha256(ours.read_bytes()).hexdigest() != OTHER_MACHINE_SUMMARY:
+        pytest.skip("the stored summary is no longer the one the other machine remade")
+    diffs = cross_machine.printed_differences(
+        theirs.read_text(encoding="utf-8"), (STORED / "summary.md").read_text(encoding="utf-8"),
+        name="summary.md")
+    assert not diffs, cross_machine.describe(diffs)
 
 
 def test_the_docs_show_the_stored_figures() -> None:
@@ -131,36 +298,89 @@ def test_the_docs_show_the_stored_figures() -> None:
     assert sorted(shown) == sorted(p.name for p in (STORED / "figures").glob("*.png"))
 
 
-def _lines_by_id(csv_path: Path) -> dict[str, str]:
-    lines = csv_path.read_text(encoding="utf-8").splitlines(keepends=True)[1:]
-    return {next(csv.reader([ln]))[0]: ln for ln in lines}
+def run_differences(fresh: Path, stored: Path = STORED) -> list[cross_machine.Difference]:
+    """How the rows and arrays of the run in ``fresh`` disagree with the stored ones of the
+    same cells, within the cross-machine tolerance (docs/experiments.md)."""
+    rows = {r["cell_id"]: r for r in sweep_io.read_rows(fresh / "results.csv")}
+    want = {r["cell_id"]: r for r in sweep_io.read_rows(stored / "results.csv")}
+    return (cross_machine.row_differences(rows, want, sweep_io.NUMERIC)
+            + cross_machine.array_differences(sweep_io.read_npz(fresh / "arrays.npz"),
+                                              sweep_io.read_npz(stored / "arrays.npz")))
 
 
-def test_the_stored_rows_are_what_the_code_computes(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def one_seed_run(tmp_path_factory) -> Path:
     # One seed per setting: every setting of the default run, a fifth of its runs. A row
     # is a pure function of its run, whatever the number of seeds beside it.
-    out = tmp_path / "seed0"
+    out = tmp_path_factory.mktemp("seed0") / "run"
     one_seed = ["--seeds", "1", "--memory-seeds", "1", "--phase-seeds", "1", "--diag-seeds", "1"]
     proc = subprocess.run([sys.executable, str(SCRIPT), *one_seed, "--no-figures",
                            "--quiet", "--out", str(out)], cwd=ROOT, capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
-    fresh, stored = _lines_by_id(out / "results.csv"), _lines_by_id(STORED / "results.csv")
-    assert len(fresh) == len({re.sub(r"\|seed=\d+", "", c) for c in stored})
-    differ = [c for c, line in fresh.items() if stored.get(c) != line]
-    assert not differ, (f"{len(differ)} stored rows differ from the code's, e.g. {differ[0]}; "
-                        f"{RERUN}")
+    return out
+
+
+def test_the_stored_rows_are_what_the_code_computes(one_seed_run: Path) -> None:
+    fresh = sweep_io.read_rows(one_seed_run / "results.csv")
+    stored = sweep_io.read_rows(STORED / "results.csv")
+    assert len(fresh) == len({re.sub(r"\|seed=\d+", "", r["cell_id"]) for r in stored})
+    diffs = run_differences(one_seed_run)
+    assert not diffs, f"{cross_machine.describe(diffs)}; {RERUN}"
+
+
+def _rewrite(folder: Path, change) -> None:
+    """Apply ``change(rows)`` to a copy's results.csv in place."""
+    rows = sweep_io.read_rows(folder / "results.csv")
+    change(rows)
+    with open(folder / "results.csv", "w", encoding="utf-8", newline="") as f:
+        f.write(sweep_io.header())
+        for row in rows:
+            f.write(sweep_io.format_row(row))
+
+
+def test_the_row_check_passes_last_bit_noise_and_fails_a_real_change(
+        one_seed_run: Path, tmp_path: Path) -> None:
+    noise = shutil.copytree(one_seed_run, tmp_path / "noise")
+
+    def nudge(rows):
+        for row in rows:
+            for col in ("dev_mean", "lag", "msd_tail"):
+                row[col] = float(np.nextafter(row[col], np.inf))
+
+    _rewrite(noise, nudge)
+    arrays = sweep_io.read_npz(noise / "arrays.npz")
+    sweep_io.write_npz(noise / "arrays.npz", {k: _last_bit(v, -np.inf) for k, v in arrays.items()})
+    assert not run_differences(noise)
+    changed = shutil.copytree(one_seed_run, tmp_path / "changed")
+    cell = "main|open|smooth|iid=0.02|ssr(dot,linear,raw)|k=8|v=0.01|T=200|s=1|n=16|r=2|seed=0"
+
+    def one_percent(rows):
+        row = next(r for r in rows if r["cell_id"] == cell)
+        row["dev_mean"] *= 1.01
+
+    _rewrite(changed, one_percent)
+    key = next(k for k in arrays if k.endswith("/step_response"))
+    arrays[key] = arrays[key] * np.where(np.arange(arrays[key].size) == 7, 1.01, 1.0)
+    sweep_io.write_npz(changed / "arrays.npz", arrays)
+    diffs = run_differences(changed)
+    assert [d.where for d in diffs] == [f"results.csv row {cell} column dev_mean",
+                                        f"arrays.npz[{key}]"], diffs
+    assert re.fullmatch(r"\S+ against \S+ \(relative difference 0\.0099\)", diffs[0].what)
+    assert diffs[1].what.startswith("1 of "), diffs[1].what
+    assert ", the first at (7,): " in diffs[1].what, diffs[1].what
 
 
 @pytest.mark.skipif(not os.environ.get("SWEEP_FULL_RERUN"),
                     reason="the full default sweep; set SWEEP_FULL_RERUN=1")
-def test_a_full_rerun_gives_the_stored_bytes(tmp_path: Path) -> None:
+def test_a_full_rerun_agrees_with_the_stored_results(tmp_path: Path) -> None:
     out = tmp_path / "full"
     proc = subprocess.run([sys.executable, str(SCRIPT), "--quiet", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    for name in (*RUN_FILES, "summary.md"):
-        assert (out / name).read_bytes() == (STORED / name).read_bytes(), f"{name}: {RERUN}"
+    assert (out / "config.json").read_bytes() == (STORED / "config.json").read_bytes()
+    diffs = run_differences(out) + report_differences(out, STORED, tmp_path / "scratch")
+    assert not diffs, f"{cross_machine.describe(diffs)}; {RERUN}"
 
 
 def test_the_stored_figures_come_from_one_drawing() -> None:
