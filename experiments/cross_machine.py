@@ -63,12 +63,24 @@ PIXEL_FRACTION = 5e-3
 _NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 
 
+#: How much further than its own one-ulp spread a rounding-sensitive cell may move between
+#: machines (:func:`sensitive_tolerance`): the two are samples of the same amplification of
+#: rounding, so they agree in order of magnitude, not in value.
+AMPLIFICATION = 1000.0
+#: The most a rounding-sensitive cell may move between machines, relatively: a loop that
+#: amplifies rounding to a few per cent of a single frame's deviation (the largest measured:
+#: 4.4 %) is still the same computation; a tenfold larger difference is not.
+SENSITIVE_CAP = 0.2
+
+
 @dataclass(frozen=True)
 class Difference:
-    """One disagreement: where (file, row or region) and what (the values, the size)."""
+    """One disagreement: where (file, row or region) and what (the values, the size);
+    ``cell`` is the row's cell id for a difference in a row."""
 
     where: str
     what: str
+    cell: str = ""
 
     def __str__(self) -> str:
         return f"{self.where}: {self.what}"
@@ -112,6 +124,7 @@ def row_differences(
     name: str = "results.csv",
     rtol: float = RTOL,
     atol: float = ATOL,
+    cell_rtol: Mapping[str, float] | None = None,
 ) -> list[Difference]:
     """The fresh rows that disagree with the stored rows of the same ``cell_id``.
 
@@ -127,24 +140,57 @@ def row_differences(
         The file named in the messages.
     rtol, atol : float, optional
         The tolerances (default :data:`RTOL`, :data:`ATOL`).
+    cell_rtol : mapping of str to float, optional
+        A larger relative tolerance for some cells: those shown to amplify
+        rounding (:func:`sensitive_tolerance`).
     """
     numeric = frozenset(numeric)
+    cell_rtol = cell_rtol or {}
     out = []
     for cell_id, row in fresh.items():
         old = stored.get(cell_id)
         if old is None:
-            out.append(Difference(f"{name} row {cell_id}", "not in the stored results"))
+            out.append(Difference(f"{name} row {cell_id}", "not in the stored results",
+                                  cell_id))
             continue
+        tol = max(rtol, cell_rtol.get(cell_id, 0.0))
         for col, value in row.items():
             want = old.get(col)
             if col in numeric:
-                if not close(float(value), float(want), rtol, atol):
+                if not close(float(value), float(want), tol, atol):
                     out.append(Difference(f"{name} row {cell_id} column {col}",
-                                          _size(float(value), float(want))))
+                                          _size(float(value), float(want)), cell_id))
             elif value != want:
                 out.append(Difference(f"{name} row {cell_id} column {col}",
-                                      f"{value!r} against {want!r}"))
+                                      f"{value!r} against {want!r}", cell_id))
     return out
+
+
+def relative_spread(a: Mapping[str, object], b: Mapping[str, object],
+                    columns: Iterable[str]) -> float:
+    """The largest relative difference of two rows over ``columns`` (0 where both are NaN)."""
+    worst = 0.0
+    for col in columns:
+        x, y = float(a[col]), float(b[col])
+        if (math.isnan(x) and math.isnan(y)) or x == y:
+            continue
+        scale = max(abs(x), abs(y))
+        worst = max(worst, abs(x - y) / scale if scale > 0 else math.inf)
+    return worst
+
+
+def sensitive_tolerance(fresh: Mapping[str, object], nudged: Mapping[str, object],
+                        columns: Iterable[str]) -> float:
+    """The relative tolerance of a cell that amplifies rounding, from its own spread.
+
+    ``nudged`` is the same cell run on this machine with its input moved by one
+    ulp. A cell whose rows then differ by ``s`` (relatively) amplifies rounding
+    by itself, whatever the machine: between machines it may differ by up to
+    ``min(SENSITIVE_CAP, AMPLIFICATION * s)``. A cell that does not amplify
+    rounding (``s`` at the level of :data:`RTOL`) gets no more than the
+    common tolerance.
+    """
+    return min(SENSITIVE_CAP, AMPLIFICATION * relative_spread(fresh, nudged, columns))
 
 
 def array_differences(

@@ -292,9 +292,19 @@ def _regularizer(reg: str, window: int) -> selfexpr.StreamingRegularizer | None:
     return selfexpr.SSR(window=window, affinity=aff, combine=comb, feed=feed)
 
 
-def run_cell(cell: MocapCell) -> tuple[dict, dict[str, np.ndarray]]:
-    """Run one cell: its row and the arrays it keeps (``deviations``, ``diagnosis``)."""
-    fr = _frames(cell.path, cell.condition, cell.seed, cell.frames)
+def cell_frames(cell: MocapCell) -> mocap.Frames:
+    """The frames a cell streams: its sequence under its condition and seed."""
+    return _frames(cell.path, cell.condition, cell.seed, cell.frames)
+
+
+def run_cell(cell: MocapCell, frames: mocap.Frames | None = None
+             ) -> tuple[dict, dict[str, np.ndarray]]:
+    """Run one cell: its row and the arrays it keeps (``deviations``, ``diagnosis``).
+
+    ``frames`` (default :func:`cell_frames`) lets a check stream other frames
+    through the same cell, e.g. with their views moved by one ulp.
+    """
+    fr = cell_frames(cell) if frames is None else frames
     P = fr.truth.shape[1]
     model = toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam,
                                           regularize_on=REGULARIZERS[cell.reg][4],

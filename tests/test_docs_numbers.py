@@ -378,7 +378,10 @@ def test_a_full_rerun_agrees_with_the_stored_results(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(SCRIPT), "--quiet", "--out", str(out)],
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    assert (out / "config.json").read_bytes() == (STORED / "config.json").read_bytes()
+    # The configuration holds no measurement: the same bytes on every machine.
+    diff = cross_machine.byte_difference((out / "config.json").read_bytes(),
+                                         (STORED / "config.json").read_bytes(), "config.json")
+    assert diff is None, diff
     diffs = run_differences(out) + report_differences(out, STORED, tmp_path / "scratch")
     assert not diffs, f"{cross_machine.describe(diffs)}; {RERUN}"
 

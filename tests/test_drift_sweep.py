@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import re
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cross_machine
 import drift_sweep
 import sweep_cells
 import sweep_io
@@ -66,8 +68,11 @@ def _wait_for_lines(path: Path, n: int, timeout: float = 120) -> None:
 
 
 def _same_outputs(a: Path, b: Path, names=OUTPUTS) -> None:
+    # Same machine, same environment: the same bytes (described, not diffed, on failure).
     for name in names:
-        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+        diff = cross_machine.byte_difference((a / name).read_bytes(), (b / name).read_bytes(),
+                                             name)
+        assert diff is None, diff
 
 
 @pytest.fixture(scope="module")
@@ -263,9 +268,10 @@ def _report_only(out: Path, *extra: str) -> subprocess.CompletedProcess:
                    "--out", str(out))
 
 
-def _files(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file()}
+def _files(folder: Path) -> dict[str, str]:
+    """Each file's sha256, by its path in ``folder`` (a failed comparison prints digests)."""
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def test_report_only_remakes_the_full_runs_bytes(tmp_path: Path, quick_run: Path) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 import scipy.io
 
+import cross_machine
 import mocap_cells
 import mocap_report
 import mocap_study
@@ -70,8 +71,11 @@ def _run(args: list[str], out: Path, data: Path | None, **kw) -> subprocess.Comp
 
 
 def _same_outputs(a: Path, b: Path, names=OUTPUTS) -> None:
+    # Same machine, same environment: the same bytes (described, not diffed, on failure).
     for name in names:
-        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+        diff = cross_machine.byte_difference((a / name).read_bytes(), (b / name).read_bytes(),
+                                             name)
+        assert diff is None, diff
 
 
 def _refused(args: list[str], capsys) -> str:
@@ -151,7 +155,9 @@ def test_report_only_remakes_the_summary_and_figures(tmp_path: Path, quick_run: 
     proc = _run(["--report-only"], out, None)
     assert proc.returncode == 0, proc.stderr
     for name in ("summary.md", "figures/deviation_over_time.png", "figures/ratio_vs_lam.png"):
-        assert (out / name).read_bytes() == (quick_run / name).read_bytes(), name
+        diff = cross_machine.byte_difference((out / name).read_bytes(),
+                                             (quick_run / name).read_bytes(), name)
+        assert diff is None, diff
 
 
 def test_report_only_refuses_an_unfinished_folder(tmp_path: Path, quick_run: Path,
@@ -383,10 +389,32 @@ def test_the_stored_summary_and_figures_are_what_the_report_makes(tmp_path: Path
     shutil.copytree(STORED, out)
     proc = _run(["--report-only"], out, None)
     assert proc.returncode == 0, proc.stderr
-    for name in ("summary.md", "figures/deviation_over_time.png", "figures/ratio_vs_lam.png"):
-        assert (out / name).read_bytes() == (STORED / name).read_bytes(), (
-            f"{name} differs: remake it with python experiments/mocap_study.py --report-only "
-            f"--out docs/results/mocap_study")
+    remake = ("remake it with python experiments/mocap_study.py --report-only --out "
+              "docs/results/mocap_study")
+
+    def moved() -> list[str]:
+        texts = []
+        for direction in (1, -1):
+            folder = cross_machine.nudged_copy(STORED, tmp_path / f"moved{direction:+d}",
+                                               mocap_cells.SCHEMA, direction=direction)
+            assert _run(["--report-only", "--no-figures"], folder, None).returncode == 0
+            texts.append((folder / "summary.md").read_text(encoding="utf-8"))
+        return texts
+
+    diffs = cross_machine.printed_differences(
+        (out / "summary.md").read_text(encoding="utf-8"),
+        (STORED / "summary.md").read_text(encoding="utf-8"), name="summary.md",
+        alternatives=moved)
+    for name in ("figures/deviation_over_time.png", "figures/ratio_vs_lam.png"):
+        diffs += cross_machine.image_differences(out / name, STORED / name)
+    assert not diffs, f"{cross_machine.describe(diffs)}; {remake}"
+
+
+def _nudged_views(fr):
+    """The same frames with every view moved by one ulp: another machine's last bits."""
+    from dataclasses import replace
+
+    return replace(fr, tokens=np.nextafter(fr.tokens, np.inf))
 
 
 def test_stored_rows_are_what_the_cells_compute_today() -> None:
@@ -395,21 +423,50 @@ def test_stored_rows_are_what_the_cells_compute_today() -> None:
         pytest.skip(f"the shared NRSfM sequences are not at {mocap_study.SHARED_DATA}")
     paths = [str(folder / f"{s}.mat") for s in SHARED_DIGESTS]
     cells = _stored_cells(paths)
-    stored = {line.split(",", 1)[0]: line for line in
-              (STORED / "results.csv").read_text(encoding="utf-8").splitlines(keepends=True)}
-    arrays = sweep_io.read_arrays(STORED)
+    stored = {r["cell_id"]: r for r in sweep_io.read_rows(STORED / "results.csv",
+                                                          mocap_cells.SCHEMA)}
+    arrays = sweep_io.read_npz(STORED / "arrays.npz")
     # The shorter sequence, a noisy condition, one seed: every kind of cell, a few seconds.
     chosen = [c for c in cells if c.sequence == "pickup" and c.condition == "noise 3%"
               and c.seed == 1 and (c.phase == "compare" or c.lam in (0.3, 0.9))]
     assert len({c.reg for c in chosen}) == len(mocap_cells.REGULARIZERS)
+    fresh, kept = {}, {}
     for cell in chosen:
-        row, kept = mocap_cells.run_cell(cell)
-        assert sweep_io.format_row(row, mocap_cells.SCHEMA) == stored[cell.cell_id], (
-            f"{cell.cell_id} differs from the stored run: rerun it with python "
-            f"experiments/mocap_study.py --out docs/results/mocap_study --overwrite, then "
-            f"python experiments/docs_numbers.py")
-        for name, value in kept.items():
-            assert np.array_equal(value, arrays[cell.cell_id][name], equal_nan=True)
+        row, cell_arrays = mocap_cells.run_cell(cell)
+        fresh[cell.cell_id] = row
+        kept.update({sweep_io.array_key(cell.cell_id, k): v for k, v in cell_arrays.items()})
+    measured = mocap_cells.SCHEMA.measured
+    strict = cross_machine.row_differences(fresh, stored, mocap_cells.SCHEMA.numeric)
+    # A cell that disagrees is allowed more only as far as it amplifies rounding by itself:
+    # run again here with its views one ulp off (docs/experiments.md, the contract).
+    by_id = {c.cell_id: c for c in chosen}
+    cell_rtol = {}
+    for cell_id in sorted({d.cell for d in strict}):
+        cell = by_id[cell_id]
+        nudged, _ = mocap_cells.run_cell(cell, _nudged_views(mocap_cells.cell_frames(cell)))
+        cell_rtol[cell_id] = cross_machine.sensitive_tolerance(fresh[cell_id], nudged, measured)
+    diffs = (cross_machine.row_differences(fresh, stored, mocap_cells.SCHEMA.numeric,
+                                           cell_rtol=cell_rtol)
+             + cross_machine.array_differences(kept, arrays))
+    assert not diffs, (
+        f"{cross_machine.describe(diffs)}; rerun it with python experiments/mocap_study.py "
+        f"--out docs/results/mocap_study --overwrite, then python experiments/docs_numbers.py")
+
+
+def test_a_cell_that_does_not_amplify_rounding_gets_no_more_tolerance() -> None:
+    stable = {"dev_mean": 0.5, "msd": 0.25}
+    assert cross_machine.sensitive_tolerance(stable, dict(stable), stable) == 0.0
+    ulp = {k: float(np.nextafter(v, 1.0)) for k, v in stable.items()}
+    assert cross_machine.sensitive_tolerance(stable, ulp, stable) < cross_machine.RTOL
+    # A loop that turns one ulp into a 1 % difference may differ by up to the cap.
+    chaotic = {"dev_mean": 0.505, "msd": 0.25}
+    assert cross_machine.sensitive_tolerance(stable, chaotic, stable) == (
+        cross_machine.SENSITIVE_CAP)
+    fresh = {"c": {"dev_mean": 0.5}}
+    off = {"c": {"dev_mean": 0.5 * 1.01}}
+    assert cross_machine.row_differences(fresh, off, ["dev_mean"])  # 1 % off: fails...
+    assert not cross_machine.row_differences(fresh, off, ["dev_mean"],  # ...unless shown
+                                             cell_rtol={"c": 0.02})      # sensitive
 
 
 # ------------------------------------------------------------------- the report's statistics
