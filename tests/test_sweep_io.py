@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cross_machine
 import sweep_io
 
 
@@ -26,7 +27,7 @@ def test_npz_bytes_depend_on_the_arrays_only(tmp_path: Path) -> None:
     arrays = _arrays()
     sweep_io.write_npz(a, arrays)
     sweep_io.write_npz(b, dict(arrays))
-    assert a.read_bytes() == b.read_bytes()
+    assert cross_machine.byte_difference(a.read_bytes(), b.read_bytes(), "b.npz") is None
     with zipfile.ZipFile(a) as zf:
         infos = zf.infolist()
     assert [i.filename for i in infos] == [f"{k}.npy" for k in arrays]
@@ -111,7 +112,8 @@ def test_check_finished_ignores_a_partial_last_line_and_writes_nothing(tmp_path:
     before = (out / "results.csv").read_bytes()
     with pytest.raises(sweep_io.IncompleteError, match="lacks 1 of 4 runs"):
         sweep_io.check_finished(out, [*order, "c4"], kept)
-    assert (out / "results.csv").read_bytes() == before
+    assert cross_machine.byte_difference((out / "results.csv").read_bytes(), before,
+                                         "results.csv") is None
 
 
 def test_another_schema_round_trips_and_keeps_its_own_header(tmp_path: Path) -> None:
