@@ -61,6 +61,8 @@ if _local_mathjax:
 # --- API reference: one page per module, from the numpydoc docstrings.
 autosummary_generate = True
 autosummary_imported_members = False
+# A module page lists exactly its __all__ (tests/test_public_api.py checks every name resolves).
+autosummary_ignore_module_all = False
 autodoc_typehints = "none"  # the numpydoc Parameters sections carry the types
 autodoc_member_order = "bysource"
 numpydoc_show_class_members = False

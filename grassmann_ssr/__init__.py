@@ -7,6 +7,9 @@ manifold
     exp/log, kernels, means).
 selfexpr
     Affinities, the SSR window operator and the streaming regularizers.
+theory
+    The lag and noise laws of SSR, its cascade and feedback with a model's
+    memory, and the stream diagnostic.
 trajectories
     Synthetic union-of-subspace trajectories with injected drift.
 toy_recurrent
@@ -17,7 +20,7 @@ oracle, torch_backend
     The conformance kit for other backends, and the optional PyTorch backend.
 """
 
-from . import manifold, mocap, oracle, selfexpr, toy_recurrent, trajectories
+from . import manifold, mocap, oracle, selfexpr, theory, toy_recurrent, trajectories
 
 __version__ = "0.2.0"
 # torch_backend is not imported here: it needs torch, an optional dependency
@@ -28,6 +31,7 @@ __all__ = [
     "mocap",
     "oracle",
     "selfexpr",
+    "theory",
     "toy_recurrent",
     "trajectories",
 ]
