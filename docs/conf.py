@@ -10,9 +10,12 @@ each proposition's ``Test:`` line to the source of the tests it names.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
+
+from sphinx.errors import ConfigError
 
 import grassmann_ssr
 
@@ -40,23 +43,46 @@ source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
 templates_path = ["_templates"]
 # cited_tests/ is written by ssr_docs at every build (one page per test module).
-exclude_patterns = ["_build", "Thumbs.db", ".DS_Store"]
+# _mathjax/ holds the npm packages of the offline build, not pages.
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_mathjax"]
 
 # --- MyST: the pages are Markdown; $...$ and $$...$$ (label) are LaTeX.
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "attrs_inline"]
 myst_dmath_double_inline = True
 myst_heading_anchors = 3
 
-# --- Mathematics: MathJax (Sphinx's default, from its CDN). For a site read
-# offline, SSR_DOCS_MATHJAX names a folder holding the npm package `mathjax`
-# (tex-mml-chtml.js at its top) and the font package under
-# fonts/mathjax-newcm-font/; it is copied into _static and used instead.
+# --- Mathematics: MathJax 4, from Sphinx's CDN by default (the site needs the
+# network to typeset its formulas). The offline site (README, "Build this
+# site"): SSR_DOCS_MATHJAX names an npm ``node_modules`` folder holding the
+# packages pinned in _mathjax/package.json (absolute, or relative to the
+# repository root), ``mathjax`` and its font
+# ``@mathjax/mathjax-newcm-font`` (``npm ci --prefix docs/_mathjax`` makes
+# docs/_mathjax/node_modules). Both are copied into _static, and MathJax is told
+# to load its font from there instead of the CDN, so no page fetches anything.
 _local_mathjax = os.environ.get("SSR_DOCS_MATHJAX")
 html_static_path = ["_static"]
 if _local_mathjax:
-    html_static_path.append(_local_mathjax)
-    mathjax_path = "tex-mml-chtml.js"
-    mathjax4_config = {"loader": {"paths": {"fonts": "[mathjax]/fonts"}}}
+    # Sphinx reads this file from docs/: a relative path is taken from the
+    # repository root, where the README's commands run.
+    _modules = (DOCS.parent / _local_mathjax).resolve()
+    _entry = _modules / "mathjax" / "tex-mml-chtml.js"
+    _font = _modules / "@mathjax" / "mathjax-newcm-font" / "chtml"
+    if not (_entry.is_file() and _font.is_dir()):
+        raise ConfigError(
+            f"SSR_DOCS_MATHJAX={_local_mathjax}: expected the npm packages mathjax and "
+            "@mathjax/mathjax-newcm-font there (run `npm ci --prefix docs/_mathjax` and "
+            "set SSR_DOCS_MATHJAX=docs/_mathjax/node_modules)"
+        )
+    _major = json.loads((_modules / "mathjax" / "package.json").read_text())["version"]
+    if not _major.startswith("4."):
+        raise ConfigError(f"SSR_DOCS_MATHJAX={_local_mathjax}: MathJax {_major}, need 4.x")
+    html_static_path.append(str(_modules))
+    mathjax_path = "mathjax/tex-mml-chtml.js"
+    # [mathjax] is the folder of tex-mml-chtml.js; the font is its sibling.
+    mathjax4_config = {"loader": {"paths": {"fonts": "[mathjax]/../@mathjax"}}}
+    # The CHTML output never loads the font's SVG and Node forms (45 MB): not
+    # copied (Sphinx applies exclude_patterns to the static folders too).
+    exclude_patterns += [f"@mathjax/mathjax-newcm-font/{form}" for form in ("svg", "cjs", "mjs")]
 
 # --- API reference: one page per module, from the numpydoc docstrings.
 autosummary_generate = True
