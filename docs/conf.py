@@ -5,7 +5,9 @@ repository root, with the ``docs`` extra installed. The pages stay Markdown
 (MyST, with ``$...$`` / ``$$...$$`` mathematics), the API reference is
 generated from the numpydoc docstrings, citations come from
 ``docs/references.bib``, and the local extension ``_ext/ssr_docs.py`` links
-each proposition's ``Test:`` line to the source of the tests it names.
+each proposition's ``Test:`` line to the source of the tests it names;
+``_ext/ssr_source_links.py`` links each ``docs/<page>.md`` the text names to
+that page.
 """
 
 from __future__ import annotations
@@ -37,14 +39,20 @@ extensions = [
     "sphinx.ext.mathjax",
     "sphinxcontrib.bibtex",
     "ssr_docs",
+    "ssr_source_links",
 ]
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
 templates_path = ["_templates"]
 # cited_tests/ is written by ssr_docs at every build (one page per test module).
-# _mathjax/ holds the npm packages of the offline build, not pages.
-exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_mathjax"]
+# _mathjax/ holds the npm packages of the offline build, not pages. Sphinx
+# applies these patterns to the static folders too: the offline build leaves
+# out the MathJax font's SVG and Node forms (45 MB), which the CHTML output
+# never loads. Listed for both builds, so that they share one environment.
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_mathjax"] + [
+    f"@mathjax/mathjax-newcm-font/{form}" for form in ("svg", "cjs", "mjs")
+]
 
 # --- MyST: the pages are Markdown; $...$ and $$...$$ (label) are LaTeX.
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "attrs_inline"]
@@ -80,9 +88,6 @@ if _local_mathjax:
     mathjax_path = "mathjax/tex-mml-chtml.js"
     # [mathjax] is the folder of tex-mml-chtml.js; the font is its sibling.
     mathjax4_config = {"loader": {"paths": {"fonts": "[mathjax]/../@mathjax"}}}
-    # The CHTML output never loads the font's SVG and Node forms (45 MB): not
-    # copied (Sphinx applies exclude_patterns to the static folders too).
-    exclude_patterns += [f"@mathjax/mathjax-newcm-font/{form}" for form in ("svg", "cjs", "mjs")]
 
 # --- API reference: one page per module, from the numpydoc docstrings.
 autosummary_generate = True
