@@ -6,7 +6,7 @@
                         loop over its memory and noise / speed, the feedback law's
                         help/hurt boundary drawn over it, one panel per feed and window.
 ``phase_attention.png`` the same for the attention models over the noise level and the
-                        speed (one row per model).
+                        speed (one column per model).
 ``diagnostic.png``      the stream diagnostic's predicted best window and ratio against
                         SSR applied post hoc to the same streams.
 
@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.colors import TwoSlopeNorm
 from matplotlib.figure import Figure
+from matplotlib.transforms import Bbox
 
 import figstyle
 from grassmann_ssr import theory
@@ -155,25 +156,96 @@ def phase_tracker(points: Sequence[PhasePoint]) -> Figure | None:
     return fig
 
 
+#: The attention map's numbers: larger than :data:`FONT`, since the figure is shown at page
+#: width (two panels side by side, about 0.7 of its saved size).
+CELL_FONT = 11
+#: Where a cell's numbers may go, tried in this order: (direction of the offset from the
+#: square, horizontal and vertical alignment); the offset clears the square's half side.
+_CELL_PLACES = (((0, -1), "center", "top"), ((1, 0), "left", "center"),
+                ((-1, 0), "right", "center"), ((0, 1), "center", "bottom"))
+_SQUARE_PT2 = 260  # the squares' area (scatter's s, points^2)
+
+
+def _cell_boxes(ax, xs, ys) -> list:
+    """The squares of ``ax`` as display boxes (pixels), with a margin of 2 pt."""
+    half = (math.sqrt(_SQUARE_PT2) / 2 + 2) * ax.figure.dpi / 72
+    centres = ax.transData.transform(np.column_stack([xs, ys]))
+    return [Bbox.from_extents(cx - half, cy - half, cx + half, cy + half) for cx, cy in centres]
+
+
+def _hits(points: np.ndarray, box) -> bool:
+    x, y = points[:, 0], points[:, 1]
+    return bool(np.any((x >= box.x0) & (x <= box.x1) & (y >= box.y0) & (y <= box.y1)))
+
+
+def _place_cell_labels(fig: Figure, cells: Sequence[tuple]) -> None:
+    """Put each cell's numbers next to its square where nothing else is drawn.
+
+    ``cells`` holds ``(ax, xs, ys, pts, (v, boundary))`` per panel. A label goes
+    below its square unless that spot touches the panel's dashed boundary, another
+    square, a label placed before or the panel's edge; then right, left, above.
+    """
+    labels = []
+    for ax, xs, ys, pts, _ in cells:
+        labels.append([ax.annotate(f"{p.measured.value:.2g}\n({p.predicted:.2g})", (x, y),
+                                   fontsize=CELL_FONT, textcoords="offset points",
+                                   xytext=(0, 0)) for x, y, p in zip(xs, ys, pts, strict=True)])
+        for text in labels[-1]:
+            text.set_in_layout(False)  # the panels keep their size whatever the placement
+    fig.draw_without_rendering()  # the final layout: display positions hold from here
+    renderer = fig.canvas.get_renderer()
+    gap = math.sqrt(_SQUARE_PT2) / 2 + 3  # points from the square's centre
+    for (ax, xs, ys, _pts, (v, bound)), texts in zip(cells, labels, strict=True):
+        dense_v = np.geomspace(v[0], v[-1], 400)
+        # The boundary is straight in the panel's log-log coordinates.
+        dense_bound = np.exp(np.interp(np.log(dense_v), np.log(v), np.log(bound)))
+        line = ax.transData.transform(np.column_stack([dense_v, dense_bound]))
+        squares = _cell_boxes(ax, xs, ys)
+        frame = ax.get_window_extent(renderer)
+        taken = []
+        for i, text in enumerate(texts):
+            others = [b for j, b in enumerate(squares) if j != i]
+            for (dx, dy), ha, va in _CELL_PLACES:
+                text.set(position=(dx * gap, dy * gap), ha=ha, va=va)
+                box = text.get_window_extent(renderer).padded(2 * fig.dpi / 72)
+                if not (_hits(line, box) or any(box.overlaps(b) for b in [*others, *taken])
+                        or not (frame.contains(box.x0, box.y0)
+                                and frame.contains(box.x1, box.y1))):
+                    break
+            else:  # nowhere free: below, the line drawn through it on a white ground
+                text.set(position=(0, -gap), ha="center", va="top",
+                         bbox={"fc": "white", "ec": "none", "pad": 1})
+                box = text.get_window_extent(renderer)
+            taken.append(box)
+
+
 @figstyle.styled
 def phase_attention(points: Sequence[PhasePoint]) -> Figure | None:
-    """The attention models' maps over speed and noise, the boundary sigma = t* v."""
+    """The attention models' maps over speed and noise, the boundary sigma = t* v.
+
+    One column per model, one row per (feed, k): two panels side by side, so that the
+    numbers stay readable where the figure is shown at page width.
+    """
     pts = [p for p in points if p.study == "phase" and p.loop.startswith("attention")]
     if not pts:
         return None
     loops = list(dict.fromkeys(p.loop for p in pts))
     panels = _panels(pts)
     norm = _norm(pts)
-    fig, axes = figstyle.subplots(len(loops), len(panels),
-                                  figsize=(3.3 * len(panels) + 1.0, 3.5 * len(loops) + 0.6),
+    fig, axes = figstyle.subplots(len(panels), len(loops),
+                                  figsize=(3.7 * len(loops) + 1.2, 3.0 * len(panels) + 0.8),
                                   squeeze=False)
     sc = None
-    for row, loop in zip(axes, loops, strict=True):
-        for ax, (feed, k) in zip(row, panels, strict=True):
+    cells = []
+    for col, loop in enumerate(loops):
+        for ax, (feed, k) in zip(axes[:, col], panels, strict=True):
             sub = [p for p in pts if p.loop == loop and p.feed == feed and p.window == k]
             xs = [p.speed for p in sub]
             ys = [p.sigma for p in sub]
-            sc = _scatter(ax, xs, ys, sub, norm)
+            vals = [math.log2(p.measured.value) for p in sub]
+            sc = ax.scatter(xs, ys, c=vals, cmap=_CMAP, norm=norm, s=_SQUARE_PT2, marker="s",
+                            edgecolors=["k" if p.regime else "0.6" for p in sub],
+                            linewidths=1.2)
             beta = sub[0].memory
             t = theory.help_threshold(k, sub[0].n, sub[0].r, feed=feed, memory=beta,
                                       loop="feedback")
@@ -183,22 +255,23 @@ def phase_attention(points: Sequence[PhasePoint]) -> Figure | None:
                                   for p in sub if p.noise > 0] or [1.0]))
             v = np.geomspace(min(xs) / 3, max(xs) * 3, 20)
             ax.plot(v, t * v, "k--", lw=1.2)
+            cells.append((ax, xs, ys, sub, (v, t * v)))
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlim(min(xs) / 3, max(xs) * 3)
             ax.set_ylim(min(ys) / 3, max(ys) * 4)
             figstyle.plain_ticks(ax.xaxis, xs)
             figstyle.plain_ticks(ax.yaxis, ys)
-            ax.set_xlabel("speed v (rad / frame)", fontsize=FONT)
-            ax.set_ylabel("drift noise sigma (rad)", fontsize=FONT)
+            ax.set_xlabel("speed v (rad / frame)")
+            ax.set_ylabel("drift noise sigma (rad)")
             ax.set_title(f"{loop.replace('attention-', '')} (beta = {beta:.2f}): SSR {feed}, "
-                         f"k = {k}", fontsize=FONT + 1)
-    cb = fig.colorbar(sc, ax=list(axes.ravel()), fraction=0.03, pad=0.02, extend="both")
-    cb.set_label("log2 of the measured MSD ratio to none", fontsize=FONT)
-    fig.suptitle("Attention models (rows: overwrite, gated) with SSR in their loop: measured "
-                 "MSD ratio (predicted).\nAbove the dashed line the law says SSR helps (an "
-                 "effective, lag-matched memory; the noise calibrated on the run without SSR)",
-                 fontsize=FONT + 1)
+                         f"k = {k}")
+    cb = fig.colorbar(sc, ax=list(axes.ravel()), fraction=0.04, pad=0.03, extend="both")
+    cb.set_label("log2 of the measured MSD ratio to none")
+    fig.suptitle("Attention models with SSR in their loop (columns: overwrite, gated)\n"
+                 "Measured MSD ratio (predicted). Above the dashed line the law says SSR helps\n"
+                 "(an effective, lag-matched memory; the noise calibrated on the run without SSR)")
+    _place_cell_labels(fig, cells)
     return fig
 
 
