@@ -166,3 +166,25 @@ def test_every_proposition_a_docstring_cites_exists() -> None:
             missing += [f"{src.name}: {p}" for p in re.findall(r"[A-Z]+\d+", m[1])
                         if p not in labels]
     assert labels and not missing, missing
+
+
+#: A page's source path as a reader of the site would see it: docs/ssr.md.
+SOURCE_PATH_RE = re.compile(r"(?<![\w/.-])docs/[\w/-]+\.md\b")
+#: What is not running text: fenced code, and links (their text and their target).
+NOT_TEXT_RE = re.compile(r"^(```|~~~).*?^\1\s*$|\[[^\]]*\]\([^)]*\)", re.M | re.S)
+
+
+def test_the_pages_link_the_pages_they_name() -> None:
+    # A page names another with a MyST link ([SSR](ssr.md)), which the site turns into a
+    # link to the built page; a bare `docs/ssr.md` would be a dead end there. The README
+    # too (its tour is a page of the site), with links that work on GitHub as well. The
+    # studies' summary.md files under docs/results/ are written by the studies; the site
+    # links their paths (and the docstrings') with docs/_ext/ssr_source_links.py, which
+    # tests/test_site.py checks on the built pages.
+    pages = [ROOT / "README.md"] + [
+        p for p in sorted((ROOT / "docs").rglob("*.md"))
+        if not {"results", "_mathjax", *GENERATED} & set(p.relative_to(ROOT / "docs").parts)]
+    assert len(pages) > 10, pages
+    plain = [f"{page.relative_to(ROOT)}: {m}" for page in pages
+             for m in SOURCE_PATH_RE.findall(NOT_TEXT_RE.sub("", page.read_text("utf-8")))]
+    assert not plain, f"source paths named as plain text, not links: {plain}"
