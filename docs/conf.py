@@ -60,12 +60,12 @@ myst_dmath_double_inline = True
 myst_heading_anchors = 3
 
 # --- Mathematics: MathJax 4, from Sphinx's CDN by default (the site needs the
-# network to typeset its formulas). The offline site (README, "Build this
-# site"): SSR_DOCS_MATHJAX names an npm ``node_modules`` folder holding the
-# packages pinned in _mathjax/package.json (absolute, or relative to the
-# repository root), ``mathjax`` and its font
-# ``@mathjax/mathjax-newcm-font`` (``npm ci --prefix docs/_mathjax`` makes
-# docs/_mathjax/node_modules). Both are copied into _static, and MathJax is told
+# network to typeset its formulas). The offline site (its command is in the
+# README and in index.md, "Build this site"): SSR_DOCS_MATHJAX names an npm
+# ``node_modules`` folder (absolute, or relative to the repository root) that
+# holds the packages pinned in _mathjax/package.json, ``mathjax`` and its font
+# ``@mathjax/mathjax-newcm-font``; ``npm ci --prefix docs/_mathjax`` makes
+# docs/_mathjax/node_modules. Both are copied into _static, and MathJax is told
 # to load its font from there instead of the CDN, so no page fetches anything.
 _local_mathjax = os.environ.get("SSR_DOCS_MATHJAX")
 html_static_path = ["_static"]
@@ -81,9 +81,9 @@ if _local_mathjax:
             "@mathjax/mathjax-newcm-font there (run `npm ci --prefix docs/_mathjax` and "
             "set SSR_DOCS_MATHJAX=docs/_mathjax/node_modules)"
         )
-    _major = json.loads((_modules / "mathjax" / "package.json").read_text())["version"]
-    if not _major.startswith("4."):
-        raise ConfigError(f"SSR_DOCS_MATHJAX={_local_mathjax}: MathJax {_major}, need 4.x")
+    _version = json.loads((_modules / "mathjax" / "package.json").read_text())["version"]
+    if not _version.startswith("4."):
+        raise ConfigError(f"SSR_DOCS_MATHJAX={_local_mathjax}: MathJax {_version}, need 4.x")
     html_static_path.append(str(_modules))
     mathjax_path = "mathjax/tex-mml-chtml.js"
     # [mathjax] is the folder of tex-mml-chtml.js; the font is its sibling.
