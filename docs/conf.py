@@ -5,14 +5,19 @@ repository root, with the ``docs`` extra installed. The pages stay Markdown
 (MyST, with ``$...$`` / ``$$...$$`` mathematics), the API reference is
 generated from the numpydoc docstrings, citations come from
 ``docs/references.bib``, and the local extension ``_ext/ssr_docs.py`` links
-each proposition's ``Test:`` line to the source of the tests it names.
+each proposition's ``Test:`` line to the source of the tests it names;
+``_ext/ssr_source_links.py`` links each ``docs/<page>.md`` the text names to
+that page.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
+
+from sphinx.errors import ConfigError
 
 import grassmann_ssr
 
@@ -34,29 +39,55 @@ extensions = [
     "sphinx.ext.mathjax",
     "sphinxcontrib.bibtex",
     "ssr_docs",
+    "ssr_source_links",
 ]
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"
 templates_path = ["_templates"]
 # cited_tests/ is written by ssr_docs at every build (one page per test module).
-exclude_patterns = ["_build", "Thumbs.db", ".DS_Store"]
+# _mathjax/ holds the npm packages of the offline build, not pages. Sphinx
+# applies these patterns to the static folders too: the offline build leaves
+# out the MathJax font's SVG and Node forms (45 MB), which the CHTML output
+# never loads. Listed for both builds, so that they share one environment.
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "_mathjax"] + [
+    f"@mathjax/mathjax-newcm-font/{form}" for form in ("svg", "cjs", "mjs")
+]
 
 # --- MyST: the pages are Markdown; $...$ and $$...$$ (label) are LaTeX.
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "attrs_inline"]
 myst_dmath_double_inline = True
 myst_heading_anchors = 3
 
-# --- Mathematics: MathJax (Sphinx's default, from its CDN). For a site read
-# offline, SSR_DOCS_MATHJAX names a folder holding the npm package `mathjax`
-# (tex-mml-chtml.js at its top) and the font package under
-# fonts/mathjax-newcm-font/; it is copied into _static and used instead.
+# --- Mathematics: MathJax 4, from Sphinx's CDN by default (the site needs the
+# network to typeset its formulas). The offline site (its command is in the
+# README and in index.md, "Build this site"): SSR_DOCS_MATHJAX names an npm
+# ``node_modules`` folder (absolute, or relative to the repository root) that
+# holds the packages pinned in _mathjax/package.json, ``mathjax`` and its font
+# ``@mathjax/mathjax-newcm-font``; ``npm ci --prefix docs/_mathjax`` makes
+# docs/_mathjax/node_modules. Both are copied into _static, and MathJax is told
+# to load its font from there instead of the CDN, so no page fetches anything.
 _local_mathjax = os.environ.get("SSR_DOCS_MATHJAX")
 html_static_path = ["_static"]
 if _local_mathjax:
-    html_static_path.append(_local_mathjax)
-    mathjax_path = "tex-mml-chtml.js"
-    mathjax4_config = {"loader": {"paths": {"fonts": "[mathjax]/fonts"}}}
+    # Sphinx reads this file from docs/: a relative path is taken from the
+    # repository root, where the README's commands run.
+    _modules = (DOCS.parent / _local_mathjax).resolve()
+    _entry = _modules / "mathjax" / "tex-mml-chtml.js"
+    _font = _modules / "@mathjax" / "mathjax-newcm-font" / "chtml"
+    if not (_entry.is_file() and _font.is_dir()):
+        raise ConfigError(
+            f"SSR_DOCS_MATHJAX={_local_mathjax}: expected the npm packages mathjax and "
+            "@mathjax/mathjax-newcm-font there (run `npm ci --prefix docs/_mathjax` and "
+            "set SSR_DOCS_MATHJAX=docs/_mathjax/node_modules)"
+        )
+    _version = json.loads((_modules / "mathjax" / "package.json").read_text())["version"]
+    if not _version.startswith("4."):
+        raise ConfigError(f"SSR_DOCS_MATHJAX={_local_mathjax}: MathJax {_version}, need 4.x")
+    html_static_path.append(str(_modules))
+    mathjax_path = "mathjax/tex-mml-chtml.js"
+    # [mathjax] is the folder of tex-mml-chtml.js; the font is its sibling.
+    mathjax4_config = {"loader": {"paths": {"fonts": "[mathjax]/../@mathjax"}}}
 
 # --- API reference: one page per module, from the numpydoc docstrings.
 autosummary_generate = True
