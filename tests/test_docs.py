@@ -111,6 +111,9 @@ REPO_PATH_RE = re.compile(r"(?<![\w/.-])((?:docs|experiments|tests|grassmann_ssr
 MD_NAME_RE = re.compile(r"(?<![\w/.-])([\w-]+\.md)\b")
 #: Files the docs name that a run writes, not files of the repository.
 OUTPUT_NAMES = {"summary.md"}
+#: Folders the docs name that a documented command makes (``npm ci --prefix docs/_mathjax``
+#: for the offline site), not folders of the repository.
+MADE_PATHS = {"docs/_mathjax/node_modules"}
 
 
 def test_docs_cite_only_the_repositorys_own_files() -> None:
@@ -118,7 +121,7 @@ def test_docs_cite_only_the_repositorys_own_files() -> None:
     for doc in DOCS_AND_README:
         text = doc.read_text(encoding="utf-8")
         for path in REPO_PATH_RE.findall(text):
-            if not (ROOT / path).exists():
+            if not (ROOT / path).exists() and path not in MADE_PATHS:
                 missing.append(f"{doc.name}: {path}")
         for name in MD_NAME_RE.findall(text):
             if name not in OUTPUT_NAMES and not any((d / name).exists()
