@@ -52,7 +52,7 @@ def _header(descr: str, shape: tuple[int, ...]) -> bytes:
     The length depends on ``descr`` and the state's shape only, not on the
     frame count, and is a multiple of 64 (the alignment numpy writes).
     """
-    text = "{'descr': %r, 'fortran_order': False, 'shape': %s, }" % (descr, repr(shape))
+    text = f"{{'descr': {descr!r}, 'fortran_order': False, 'shape': {shape!r}, }}"
     count_len = len(str(shape[0]))
     fixed = len(text) - count_len + _COUNT_DIGITS
     total = -(-(len(_MAGIC) + 2 + fixed + 1) // 64) * 64
@@ -121,7 +121,7 @@ class StateWriter:
             raise TypeError(f"dtype: expected a real numeric dtype, got {self._dtype}")
         mode = "wb" if overwrite else "xb"
         try:
-            self._file = open(self.path, mode, buffering=0)  # noqa: SIM115 - closed in close()
+            self._file = open(self.path, mode, buffering=0)  # closed in close()
         except FileExistsError:
             raise FileExistsError(f"path: {self.path} exists; pass overwrite=True to replace "
                                   f"it") from None

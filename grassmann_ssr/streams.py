@@ -359,10 +359,9 @@ def _open_npy_fortran(p: Path, frames: int, state_shape: tuple[int, ...],
 
     def read(start: int, stop: int) -> Array:
         mm = np.load(p, mmap_mode="r")
-        try:
-            return np.array(mm[start:stop], order="C")
-        finally:
-            mm._mmap.close()  # noqa: SLF001 - release the map now, not at garbage collection
+        out = np.array(mm[start:stop], order="C")
+        del mm  # the last reference: the map is closed now, not at a later collection
+        return out
 
     return Stream(p, "npy", None, frames, state_shape, dtype, read)
 
@@ -558,10 +557,7 @@ def _tensor_to_numpy(x: Any, torch: Any) -> Array:
 
 
 def _open_safetensors(p: Path, key: str | None) -> Stream:
-    st = _import("safetensors", "safetensors", p)
-    from safetensors import safe_open  # noqa: F401 - the import above checked it exists
-
-    del st
+    safe_open = _import("safetensors", "safetensors", p).safe_open
     handle = safe_open(str(p), framework="numpy")
     name = _pick_key(p, key, list(handle.keys()), "tensor")
     sl = handle.get_slice(name)
