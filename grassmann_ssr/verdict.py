@@ -173,7 +173,7 @@ def advice(d: theory.Diagnosis, preds: list[Prediction]) -> str:
     >>> tr = trajectories.make_trajectory("smooth", 16, 2, 600, rng=0, speed=0.002,
     ...                                   drift=[trajectories.IIDNoise(0.01)])
     >>> d = theory.diagnose(tr.observed, n_boot=0)
-    >>> advice(d, predictions(d))[:80]
+    >>> advice(d, predictions(d))[:81]
     'SSR should help: applied post hoc to the recorded states, a raw-feed window of 12'
     """
     if not d.identifiable:
