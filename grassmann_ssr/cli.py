@@ -22,6 +22,7 @@ import json
 import os
 import sys
 import tempfile
+import textwrap
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -226,7 +227,7 @@ def _diagnose(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
                              ) from None
     t0 = time.monotonic()
     try:
-        stream = streams.open_stream(source, args.key)
+        stream = streams.open_stream(source, args.key, hash_reads=json_path is not None)
     except streams.StreamError as exc:
         raise UsageError(str(exc)) from None
     with stream:
@@ -285,7 +286,9 @@ def _diagnose(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if not args.quiet:
         written = [str(p) for p in (json_path, plot_path) if p is not None]
         if written:
-            print(f"wrote    {', '.join(written)}", file=out)
+            for line in textwrap.wrap(f"wrote    {', '.join(written)}", 98,
+                                      subsequent_indent=" " * 9):
+                print(line, file=out)
     return 0
 
 

@@ -32,12 +32,15 @@ frames and one new block, converted to float64.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
 import re
+import warnings
 import zipfile
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -183,7 +186,8 @@ def natural_key(name: str) -> list:
     return [(0, int(p), p) if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", name)]
 
 
-def open_stream(path: str | os.PathLike, key: str | None = None) -> Stream:
+def open_stream(path: str | os.PathLike, key: str | None = None, *,
+                hash_reads: bool = False) -> Stream:
     """Open a recorded state stream, reading only its header (or the frames' headers).
 
     Parameters
@@ -199,6 +203,10 @@ def open_stream(path: str | os.PathLike, key: str | None = None) -> Stream:
         (with ``key``, the dataset's path, unless it holds one dataset).
     key : str, optional
         The member, tensor or dataset to read.
+    hash_reads : bool, optional
+        For a ``.npy``: hash the bytes as the frames are read in order, so
+        that :meth:`Stream.sha256` after one pass costs no second read of the
+        file (default False: :meth:`Stream.sha256` reads the file).
 
     Returns
     -------
@@ -240,8 +248,9 @@ def open_stream(path: str | os.PathLike, key: str | None = None) -> Stream:
         if fmt in ("npy", "folder") and key is not None:
             raise StreamError(f"{p}: --key applies to .npz, .pt, .safetensors and HDF5 files, "
                               f"not to a .npy")
-        opener = {"npy": _open_npy, "npz": _open_npz, "torch": _open_torch,
-                  "safetensors": _open_safetensors, "hdf5": _open_hdf5}[fmt]
+        opener = {"npy": functools.partial(_open_npy, hash_reads=hash_reads), "npz": _open_npz,
+                  "torch": _open_torch, "safetensors": _open_safetensors,
+                  "hdf5": _open_hdf5}[fmt]
         try:
             stream = opener(p, key)
         except StreamError:
@@ -286,7 +295,7 @@ def _check_plain(dtype: np.dtype, where: str) -> None:
                           f"arrays are read")
 
 
-def _open_npy(p: Path, key: str | None) -> Stream:
+def _open_npy(p: Path, key: str | None, *, hash_reads: bool = False) -> Stream:
     with open(p, "rb") as f:
         shape, fortran, dtype = _npy_header(f, str(p))
         offset = f.tell()
@@ -303,7 +312,7 @@ def _open_npy(p: Path, key: str | None) -> Stream:
     if fortran and len(state_shape) > 0 and frames > 1:
         return _open_npy_fortran(p, frames, state_shape, dtype)
     fd = os.open(p, os.O_RDONLY)
-    hasher = _RunningDigest(p, fd, offset, frame_bytes, frames)
+    hasher = _RunningDigest(p, fd, offset, frame_bytes, frames) if hash_reads else None
 
     def read(start: int, stop: int) -> Array:
         # pread into a fresh buffer: no map, so the pages read do not stay in this
@@ -317,11 +326,12 @@ def _open_npy(p: Path, key: str | None) -> Stream:
                 raise StreamError(f"{p}: truncated at frame {start + got // frame_bytes} "
                                   f"(the file changed since it was opened?)")
             got += n
-        hasher.update(start, stop, buf)
+        if hasher is not None:
+            hasher.update(start, stop, buf)
         return out
 
     return Stream(p, "npy", None, frames, state_shape, dtype, read,
-                  lambda: os.close(fd), None, hasher.hexdigest)
+                  lambda: os.close(fd), None, None if hasher is None else hasher.hexdigest)
 
 
 class _RunningDigest:
@@ -490,7 +500,10 @@ def _open_torch(p: Path, key: str | None) -> Stream:
     import pickle
 
     def load(mmap: bool) -> Any:
-        return torch.load(p, map_location="cpu", weights_only=True, mmap=mmap)
+        with warnings.catch_warnings():
+            # torch's notes on a file's pickle protocol would break the one-line errors.
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.load(p, map_location="cpu", weights_only=True, mmap=mmap)
 
     try:
         try:
@@ -760,10 +773,18 @@ def lagged_sq_distances(
         block = max(8, max_lag, (256 << 20) // (8 * n_features))
     block = check_int(block, "block", 1)
     engine = _Engine(stream, max_lag, m, metric, span, rank, basis_shape, method, rtol)
-    for start, frames in stream.blocks(block):
-        engine.add(start, frames)
-        if progress is not None:
-            progress(start + len(frames))
+    # One reader thread reads (and hashes) the next block while this one is computed:
+    # reading and hashing release the GIL, and the matrix products run meanwhile.
+    with ThreadPoolExecutor(1, thread_name_prefix="stream-reader") as pool:
+        ahead = pool.submit(stream.read, 0, min(block, T))
+        for start in range(0, T, block):
+            frames = ahead.result()
+            if start + block < T:
+                ahead = pool.submit(stream.read, start + block, min(start + 2 * block, T))
+            engine.add(start, frames)
+            del frames
+            if progress is not None:
+                progress(min(start + block, T))
     return engine.result()
 
 
@@ -791,6 +812,14 @@ class _Engine:
         self.prev_basis: Array | None = None  # ... and as bases (projection)
         self.recomputed = 0
         self.bound = _gram_bound(math.prod(stream.state_shape))
+        # The Gram form's reference state and the kept frames centred on it.
+        self.c: Array | None = None
+        self.c_age = 0
+        self.recentre = 8 * max_lag
+        self.prev_c: Array | None = None
+        self.prev_norms: Array | None = None
+        self._buffers: list[Array | None] = [None, None]
+        self._turn = 0
         self.basis_shape = basis_shape
 
     def _pairs(self, start: int, count: int, have_prev: int
@@ -830,6 +859,13 @@ class _Engine:
         if self.span is not None:
             B = np.stack([_span_basis(x, self.span, self.rank) for x in frames])
         else:
+            if self.prev_basis is None and self.metric == "auto":
+                # The first state alone decides most streams (token states) cheaply.
+                try:
+                    check_basis(frames[0].astype(np.float64), "state")
+                except ValueError:
+                    self.want_proj, self.proj = False, None
+                    return
             B = frames.astype(np.float64, copy=False)
             # "auto" asks what theory.diagnose asks of the whole stream (float64's
             # tolerance after conversion); "projection" the stored dtype's.
@@ -853,26 +889,50 @@ class _Engine:
     def _add_frobenius(self, flat: Array, li: Array, t: Array, pt: Array, pj: Array) -> None:
         prev = self.prev_raw if self.prev_raw is not None else flat[:0]
         p = len(prev)
-
         if self.method == "difference":
             self.frob[li, t] = _diff_sq(prev, flat, pt, pj)
             return
-        # Centre on a state of the block, in float64: one pass converts and shifts.
-        c = flat[0].astype(np.float64)
-        Wc = np.empty((p + len(flat), flat.shape[1]))
-        np.subtract(prev, c, out=Wc[:p])
-        np.subtract(flat, c, out=Wc[p:])
-        del c
-        norms = np.einsum("ij,ij->i", Wc, Wc)
-        G = Wc[p:] @ Wc.T  # (new frames, all frames): one float64 GEMM
-        del Wc
-        value = norms[pt] + norms[pj] - 2.0 * G[pj - p, pt]
+        # Centre on a reference state c, in float64 (one pass converts and shifts the new
+        # frames; the kept ones were centred when they were new). c is renewed every
+        # `recentre` frames, so that it stays near the states it is subtracted from.
+        if self.c is None or self.c_age >= self.recentre:
+            c = flat[0].astype(np.float64)
+            if self.prev_c is not None:
+                self.prev_c += self.c - c  # in place: a view of the other buffer
+                self.prev_norms = np.einsum("ij,ij->i", self.prev_c, self.prev_c)
+            self.c, self.c_age = c, 0
+        self.c_age += len(flat)
+        # Two float64 buffers in turn (the kept frames are a view of the other one):
+        # fresh 300 MB arrays per block would pay their page faults again each time.
+        self._turn ^= 1
+        buf = self._buffers[self._turn]
+        if buf is None or buf.shape[0] < len(flat):
+            buf = self._buffers[self._turn] = np.empty((len(flat), flat.shape[1]))
+        Wn = buf[: len(flat)]
+        np.subtract(flat, self.c, out=Wn)
+        nn = np.einsum("ij,ij->i", Wn, Wn)
+        Wp = self.prev_c if self.prev_c is not None else Wn[:0]
+        norms = np.concatenate([self.prev_norms, nn]) if p else nn
+        # Two float64 products: the new frames against the kept ones and against themselves.
+        from_prev = pt < p
+        G_prev = Wn @ Wp.T if p else None
+        G_new = Wn @ Wn.T
+        cross = np.empty(len(pt))
+        if p:
+            cross[from_prev] = G_prev[pj[from_prev] - p, pt[from_prev]]
+        cross[~from_prev] = G_new[pj[~from_prev] - p, pt[~from_prev] - p]
+        value = norms[pt] + norms[pj] - 2.0 * cross
         err = self.bound * (norms[pt] + norms[pj])
         redo = ~(value * self.rtol >= err)  # not guaranteed to rtol (also value <= 0)
         if redo.any():
             value[redo] = _diff_sq(prev, flat, pt[redo], pj[redo])
             self.recomputed += int(redo.sum())
         self.frob[li, t] = value
+        if len(flat) >= self.L or self.prev_c is None:
+            self.prev_c, self.prev_norms = Wn[-self.L:], nn[-self.L:]
+        else:
+            self.prev_c = np.concatenate([self.prev_c, Wn])[-self.L:]
+            self.prev_norms = np.concatenate([self.prev_norms, nn])[-self.L:]
 
     def result(self) -> LaggedDistances:
         if self.want_proj:

@@ -6,7 +6,7 @@ what the ``grassmann-ssr diagnose`` command shows.
 
 Public API
 ----------
-predictions, Prediction, PLACEMENTS
+predictions, Prediction, PLACEMENTS, best_window
     The predicted best SSR window and MSD ratio per feed and placement
     (post hoc, the cascade; inside the model's loop, the feedback).
 verdict_lines, advice
@@ -28,13 +28,14 @@ from typing import Any
 import numpy as np
 
 from . import theory
-from ._validation import check_int
+from ._validation import check_int, choice
 from .selfexpr import FEEDS
 
 __all__ = [
     "PLACEMENTS",
     "Prediction",
     "advice",
+    "best_window",
     "figure",
     "predictions",
     "record",
@@ -75,14 +76,42 @@ class Prediction:
     interval_ratio: tuple[float, float]
 
 
-def _scan(d: theory.Diagnosis, feed: str, loop: str, max_window: int) -> tuple[int | float,
-                                                                               float]:
-    """The integer window minimising the predicted MSD of ``loop``, and its ratio.
+def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", *,
+                max_window: int = 4096) -> tuple[int | float, float]:
+    """The integer window minimising the predicted MSD for ``feed`` and ``loop``, and its ratio.
 
     Windows are scanned from 1 until the lag term alone, ``v^2 L_g(k)^2``,
     exceeds the best MSD found (the lag grows with k: no larger window can
-    win), as :func:`grassmann_ssr.theory.optimal_window` scans.
+    win), as :func:`grassmann_ssr.theory.optimal_window` scans; the MSD is
+    that of :func:`grassmann_ssr.theory.total_filter` (docs/theory.md, T2 to
+    T5), the ratio :meth:`~grassmann_ssr.theory.Diagnosis.predicted_ratio`.
+
+    Parameters
+    ----------
+    d : Diagnosis
+    feed : {"raw", "corrected"}, optional
+    loop : {"cascade", "feedback"}, optional
+    max_window : int, optional
+        The largest window scanned (``math.inf`` is returned beyond it).
+
+    Returns
+    -------
+    (int or float, float)
+        The window (1 when the stream has no noise; ``math.inf`` for a static
+        one, with ratio 0) and its predicted MSD ratio.
+
+    Examples
+    --------
+    >>> from grassmann_ssr import trajectories
+    >>> tr = trajectories.make_trajectory("smooth", 16, 2, 600, rng=0, speed=0.002,
+    ...                                   drift=[trajectories.IIDNoise(0.01)])
+    >>> d = theory.diagnose(tr.observed, n_boot=0)
+    >>> best_window(d, "raw", "cascade")[0] == d.best_window["raw"]
+    True
     """
+    feed = choice(feed, FEEDS, "feed")
+    loop = choice(loop, theory.LOOPS, "loop")
+    max_window = check_int(max_window, "max_window", 1)
     v, noise, beta = d.speed, d.noise, d.memory
     base = theory.exponential_filter(beta).msd(v, noise)
     if not base > 0:
@@ -140,7 +169,7 @@ def predictions(d: theory.Diagnosis, *, max_window: int = 4096) -> list[Predicti
                                       d.intervals.get(f"best_window/{feed}", nan2),
                                       d.intervals.get(f"ratio/{feed}", nan2)))
             else:
-                k, ratio = _scan(d, feed, loop, max_window)
+                k, ratio = best_window(d, feed, loop, max_window=max_window)
                 out.append(Prediction(feed, loop, k, ratio, nan2, nan2))
     return out
 
