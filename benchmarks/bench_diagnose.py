@@ -11,7 +11,9 @@ child process, ``python -m grassmann_ssr diagnose stream.npy --json out.json
    waited-for child), against the goals of 60 s and 1.5 GB;
 2. the time to read the file once (its SHA-256, the I/O floor no pass can
    avoid), measured in the same run, and the ratio of the two;
-3. what the diagnostic read from the stream against the truth it was made
+3. the child's CPU time (user + system) and the load average: on a shared
+   machine the wall time is the CPU time stretched by the other jobs;
+4. what the diagnostic read from the stream against the truth it was made
    with (speed, memory), as a check that the pass computed the right thing.
 
 The synthetic truth: ``S_t = A + v t U + e_t`` with ``|U|_F = 1``, and errors
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import shutil
 import subprocess
@@ -83,7 +86,10 @@ def main(argv: list[str] | None = None) -> int:
         t_diag = time.perf_counter() - t0
         # ru_maxrss of the waited-for children (kilobytes on Linux): the command alone,
         # since it is the only child this process starts.
-        rss_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024 / 1e9
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        rss_gb = usage.ru_maxrss * 1024 / 1e9
+        cpu = usage.ru_utime + usage.ru_stime  # what the command needed of the CPUs
+        load = os.getloadavg()[0]
         rec = json.loads(out.read_text())
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -94,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{'met' if t_diag <= GOAL_SECONDS else 'missed'}")
     print(f"{'diagnose peak resident memory (GB)':<34}{rss_gb:>10.2f}  <= {GOAL_RSS_GB}: "
           f"{'met' if rss_gb <= GOAL_RSS_GB else 'missed'}")
+    print(f"{'diagnose CPU time, user + sys (s)':<34}{cpu:>10.1f}  (load average "
+          f"{load:.1f} on {os.cpu_count()} cores)")
     print(f"{'one read of the file, sha256 (s)':<34}{t_read:>10.1f}  (the I/O floor)")
     print(f"{'ratio diagnose / one read':<34}{t_diag / t_read:>10.1f}")
     print(f"{'Gram entries recomputed':<34}{rec['gram_entries_recomputed']:>10d}")

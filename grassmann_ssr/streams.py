@@ -381,7 +381,8 @@ def _pick_key(p: Path, key: str | None, keys: list[str], what: str) -> str:
         if len(keys) == 1:
             return keys[0]
         listed = ", ".join(repr(k) for k in keys[:8]) + (" ..." if len(keys) > 8 else "")
-        raise StreamError(f"{p}: holds {len(keys)} {what}s ({listed or 'none'}); "
+        plural = what[:-1] + "ies" if what == "entry" else what + "s"
+        raise StreamError(f"{p}: holds {len(keys)} {plural} ({listed or 'none'}); "
                           f"choose one with --key")
     if key not in keys:
         listed = ", ".join(repr(k) for k in keys[:8]) + (" ..." if len(keys) > 8 else "")
@@ -849,10 +850,13 @@ class _Engine:
             self._add_projection(start, frames, li, t, pt, pj)
         if self.want_frob and len(t):
             self._add_frobenius(flat, li, t, pt, pj)
+        if start + count >= self.m + self.L:
+            return  # the last block: nothing more to compare with
         if count >= self.L or self.prev_raw is None:
             self.prev_raw = flat[-self.L:]
-        else:  # a short last block (or a block size below max_lag): keep L frames
-            self.prev_raw = np.concatenate([self.prev_raw, flat])[-self.L:]
+        else:  # a block shorter than max_lag: keep the last L frames (a copy of them alone)
+            drop = max(0, len(self.prev_raw) + count - self.L)
+            self.prev_raw = np.concatenate([self.prev_raw[drop:], flat])
 
     def _add_projection(self, start: int, frames: Array, li: Array, t: Array, pt: Array,
                         pj: Array) -> None:
@@ -930,9 +934,10 @@ class _Engine:
         self.frob[li, t] = value
         if len(flat) >= self.L or self.prev_c is None:
             self.prev_c, self.prev_norms = Wn[-self.L:], nn[-self.L:]
-        else:
-            self.prev_c = np.concatenate([self.prev_c, Wn])[-self.L:]
-            self.prev_norms = np.concatenate([self.prev_norms, nn])[-self.L:]
+        else:  # a block shorter than max_lag: a copy of the last L frames alone
+            drop = max(0, len(self.prev_c) + len(flat) - self.L)
+            self.prev_c = np.concatenate([self.prev_c[drop:], Wn])
+            self.prev_norms = np.concatenate([self.prev_norms[drop:], nn])
 
     def result(self) -> LaggedDistances:
         if self.want_proj:

@@ -7,8 +7,10 @@ import hashlib
 import io
 import json
 import math
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -236,7 +238,7 @@ def test_malicious_pt_is_refused_and_does_not_run(tmp_path):
     torch.save([Payload()], tmp_path / "evil.pt")
     before = sha(tmp_path / "evil.pt")
     code, out, err = run("diagnose", str(tmp_path / "evil.pt"))
-    assert code == 2 and err.count("\n") == 1
+    assert code == 2 and out == "" and err.count("\n") == 1
     assert "evil.pt: refused: its pickle would run code" in err
     assert not marker.exists()
     assert sha(tmp_path / "evil.pt") == before
@@ -253,7 +255,7 @@ def test_json_strict_numbers(tmp_path):
     # A static stream (no motion): the best window is infinite; JSON has no Infinity.
     rng = np.random.default_rng(5)
     np.save(tmp_path / "static.npy", 3.0 + 0.01 * rng.normal(size=(200, 5)))
-    code, out, err = run("diagnose", str(tmp_path / "static.npy"), "--n-boot", "0",
+    code, _, err = run("diagnose", str(tmp_path / "static.npy"), "--n-boot", "0",
                          "--json", str(tmp_path / "s.json"))
     assert code == 0, err
     text = (tmp_path / "s.json").read_text()
@@ -262,3 +264,19 @@ def test_json_strict_numbers(tmp_path):
     windows = [p["best_window"] for p in rec["predictions"]]
     assert all(isinstance(w, int) or w == "inf" for w in windows)
     assert math.isfinite(rec["memory"])
+
+
+def test_the_tutorial_shows_what_the_command_prints(tmp_path, monkeypatch):
+    page = (Path(__file__).resolve().parents[1] / "docs" / "diagnose.md").read_text()
+    m = re.search(r"## 2\. Run the diagnostic\n(.*?)```python\n(.*?)```.*?```bash\n(.*?)\n```"
+                  r".*?```text\n(.*?)```", page, re.S)
+    assert m, "docs/diagnose.md: the worked example's blocks were not found"
+    code, command, shown = m[2], m[3], m[4]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "docs/diagnose.md", "exec"), {})
+    argv = command.split()
+    assert argv[:2] == ["grassmann-ssr", "diagnose"]
+    rc, out, err = run(*argv[1:])
+    assert rc == 0, err
+    assert out.splitlines() == shown.splitlines()
+    assert (tmp_path / "diagnosis.json").exists() and (tmp_path / "diagnosis.png").exists()

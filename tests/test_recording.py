@@ -61,7 +61,7 @@ def test_dtype_casts_and_refusals(tmp_path):
     with pytest.raises(ValueError, match="closed"):
         w.append(np.zeros(3, dtype=np.int16))
     w.close()  # closing again does nothing
-    with pytest.raises(ValueError, match="expected a .npy file"):
+    with pytest.raises(ValueError, match=r"expected a \.npy file"):
         StateWriter(tmp_path / "s.bin")
     with StateWriter(tmp_path / "empty.npy"):
         pass
@@ -129,7 +129,7 @@ def test_record_module_on_a_gru_cell(tmp_path):
     assert cli.main(["diagnose", str(path), "--n-boot", "20", "--quiet"], out=out,
                     err=err) == 0
     assert err.text == ""
-    with pytest.raises(TypeError, match="torch.nn.Module"):
+    with pytest.raises(TypeError, match=r"torch\.nn\.Module"):
         recording.record_module(object(), tmp_path / "x.npy")
 
 

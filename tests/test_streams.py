@@ -99,7 +99,8 @@ def test_diagnose_stream_equals_in_memory_diagnose(tmp_path, kind):
         X = token_stream(T=300)
     np.save(tmp_path / "x.npy", X)
     with open_stream(tmp_path / "x.npy") as s:
-        got, D = streams.diagnose_stream(s, n_boot=30, chunk=37, rng=5)
+        got, table = streams.diagnose_stream(s, n_boot=30, chunk=37, rng=5)
+    assert table.table.shape == (min(64, 300 // 4), 300 - min(64, 300 // 4))
     want = theory.diagnose(X, n_boot=30, rng=5)
     assert got.metric == want.metric == ("projection" if kind == "bases" else "frobenius")
     assert got.best_window == want.best_window
@@ -210,7 +211,7 @@ def test_npz_members(tmp_path):
         assert s.key == "arr_0" and s.frames == 30
     with pytest.raises(StreamError, match=r"no array 'stats' \(--key\); it holds"):
         open_stream(tmp_path / "two.npz", key="stats")
-    with pytest.raises(StreamError, match="holds 2 arrays .* choose one with --key"):
+    with pytest.raises(StreamError, match=r"holds 2 arrays .* choose one with --key"):
         open_stream(tmp_path / "two.npz")
 
 
@@ -290,7 +291,7 @@ def test_torch_formats(tmp_path):
     torch.save([t[0], t[1][:, :3]], tmp_path / "mixed.pt")
     with pytest.raises(StreamError, match="frame 1: shape"):
         open_stream(tmp_path / "mixed.pt")
-    with pytest.raises(StreamError, match="holds 2 entrys|choose one with --key"):
+    with pytest.raises(StreamError, match=r"holds 2 entries .*choose one with --key"):
         open_stream(tmp_path / "dict.pt")
 
 
