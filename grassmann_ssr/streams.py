@@ -118,7 +118,7 @@ class Stream:
     _digest: Callable[[], str] | None = field(repr=False, default=None)
 
     def read(self, start: int, stop: int) -> Array:
-        """Frames ``start`` to ``stop - 1`` as a new array of shape (stop - start, *state_shape).
+        """Frames ``start`` to ``stop - 1`` as a new array, ``(stop - start, *state_shape)``.
 
         Raises
         ------
@@ -193,7 +193,7 @@ def open_stream(path: str | os.PathLike, key: str | None = None, *,
     Parameters
     ----------
     path : str or path-like
-        A stacked ``.npy`` of shape (T, *state_shape); an ``.npz`` (with
+        A stacked ``.npy`` of shape ``(T, *state_shape)``; an ``.npz`` (with
         ``key``, the member, unless it holds one array); a folder of per-frame
         ``.npy`` files, read in natural sort order (``2.npy`` before
         ``10.npy``); a ``.pt``/``.pth`` file holding a tensor (T, ...), a list
