@@ -24,7 +24,7 @@ def _import(path: Path):
     return module
 
 
-@pytest.mark.parametrize("name", ["bench_manifold", "bench_ssr", "bench_torch"])
+@pytest.mark.parametrize("name", ["bench_manifold", "bench_ssr", "bench_torch", "bench_diagnose"])
 def test_benchmark_script_imports(name: str) -> None:
     if name == "bench_torch":
         pytest.importorskip("torch", reason="bench_torch needs the optional torch")
