@@ -18,9 +18,27 @@ mocap
     Real motion: the NRSfM motion-capture sequences as token frames on G(P, 3).
 oracle, torch_backend
     The conformance kit for other backends, and the optional PyTorch backend.
+streams, recording, verdict
+    Recorded state streams read block by block in bounded memory and their
+    lagged distances; a writer that records a model's states; the diagnosis
+    as a verdict, a JSON record and a figure.
+cli
+    The ``grassmann-ssr`` command (``python -m grassmann_ssr``); imported by
+    the command, not by the package.
 """
 
-from . import manifold, mocap, oracle, selfexpr, theory, toy_recurrent, trajectories
+from . import (
+    manifold,
+    mocap,
+    oracle,
+    recording,
+    selfexpr,
+    streams,
+    theory,
+    toy_recurrent,
+    trajectories,
+    verdict,
+)
 
 __version__ = "0.2.0"
 # torch_backend is not imported here: it needs torch, an optional dependency
@@ -30,8 +48,11 @@ __all__ = [
     "manifold",
     "mocap",
     "oracle",
+    "recording",
     "selfexpr",
+    "streams",
     "theory",
     "toy_recurrent",
     "trajectories",
+    "verdict",
 ]

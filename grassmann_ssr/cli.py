@@ -32,7 +32,7 @@ import numpy as np
 
 from . import __version__, streams, verdict
 
-__all__ = ["main", "parser"]
+__all__ = ["Progress", "UsageError", "main", "parser"]
 
 PROG = "grassmann-ssr"
 

@@ -58,7 +58,9 @@ __all__ = [
     "Stream",
     "StreamError",
     "diagnose_stream",
+    "file_sha256",
     "lagged_sq_distances",
+    "natural_key",
     "open_stream",
 ]
 

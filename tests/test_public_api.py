@@ -18,6 +18,7 @@ PACKAGE = ROOT / "grassmann_ssr"
 #: Public modules that ``import grassmann_ssr`` does not import, and why.
 ON_DEMAND = {
     "torch_backend": "needs torch, an optional dependency",
+    "cli": "the command line, imported by the console script and python -m grassmann_ssr",
 }
 PUBLIC = sorted(p.stem for p in PACKAGE.glob("*.py") if not p.stem.startswith("_"))
 
