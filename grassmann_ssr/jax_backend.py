@@ -244,6 +244,16 @@ def _acc_dtype(dtype: Any) -> Any:
     return jnp.float64 if dtype == jnp.float64 else jnp.float32
 
 
+def _sumsq(a: Any, token: bool) -> Any:
+    """Squared norm of a state ``(N, D)``: per token ``(N,)``, or of the whole state ``()``."""
+    J = _jax()
+    hi = J.lax.Precision.HIGHEST
+    if token:
+        return J.jnp.einsum("nd,nd->n", a, a, precision=hi, preferred_element_type=a.dtype)
+    flat = a.reshape(-1)
+    return J.jnp.dot(flat, flat, precision=hi, preferred_element_type=a.dtype)
+
+
 def _float_dtype(dtype: Any, name: str) -> Any:
     """A floating dtype JAX can hold (float64 needs jax_enable_x64)."""
     J = _jax()
@@ -460,10 +470,14 @@ def step(state: SSRState, x: Any, mask: Any = None) -> tuple[SSRState, Any]:
     # still holds the evicted state: its entry is replaced by <S_t, S_t>.
     xa = x.astype(acc)
     wa = win.astype(acc)  # a no-op for float32 and float64
-    spec = "wnd,nd->wn" if token else "wnd,nd->w"
-    g = jnp.einsum(spec, wa, xa, precision=hi, preferred_element_type=acc)
-    gxx = jnp.einsum("nd,nd->n" if token else "nd,nd->", xa, xa, precision=hi,
-                     preferred_element_type=acc)
+    if token:
+        g = jnp.einsum("wnd,nd->wn", wa, xa, precision=hi, preferred_element_type=acc)
+    else:
+        # Over the flattened state: one matrix-vector product (an einsum over (n, d)
+        # made XLA transpose, i.e. copy, the whole window first).
+        g = jnp.dot(wa.reshape(W, -1), xa.reshape(-1), precision=hi,
+                    preferred_element_type=acc)
+    gxx = _sumsq(xa, token)
     g = jnp.where(cur, gxx, g)
     sqnorm = jnp.where(cur, gxx, state.sqnorm)
 
@@ -512,18 +526,15 @@ def step(state: SSRState, x: Any, mask: Any = None) -> tuple[SSRState, Any]:
         shat = jnp.einsum("wn,wnd->nd", c_old, wa, precision=hi, preferred_element_type=acc)
         shat = shat + c_cur[:, None] * xa
     else:
-        shat = jnp.einsum("w,wnd->nd", c_old, wa, precision=hi, preferred_element_type=acc)
-        shat = shat + c_cur * xa
+        shat = jnp.dot(c_old, wa.reshape(W, -1), precision=hi, preferred_element_type=acc)
+        shat = shat.reshape(x.shape) + c_cur * xa
     y = shat.astype(x.dtype)
 
     # Step 6: the window keeps Shat_t (feed="corrected") or S_t, with its squared norm
     # (of the state as stored, i.e. rounded to the input dtype).
     if cfg.feed == "corrected":
         stored = y
-        ya = y.astype(acc)
-        yq = jnp.einsum("nd,nd->n" if token else "nd,nd->", ya, ya, precision=hi,
-                        preferred_element_type=acc)
-        sqnorm = jnp.where(cur, yq, sqnorm)
+        sqnorm = jnp.where(cur, _sumsq(y.astype(acc), token), sqnorm)
     else:
         stored = x
 

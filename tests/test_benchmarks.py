@@ -24,12 +24,23 @@ def _import(path: Path):
     return module
 
 
-@pytest.mark.parametrize("name", ["bench_manifold", "bench_ssr", "bench_torch"])
+@pytest.mark.parametrize("name", ["bench_manifold", "bench_ssr", "bench_torch", "bench_jax"])
 def test_benchmark_script_imports(name: str) -> None:
     if name == "bench_torch":
         pytest.importorskip("torch", reason="bench_torch needs the optional torch")
     module = _import(BENCH / f"{name}.py")
     assert callable(module.main)
+
+
+def test_bench_jax_quick_run_prints_its_table(capsys) -> None:
+    # The whole script on a small state (--quick): every row is timed and its ratio
+    # to the floor printed. Timings are not asserted; that they exist is.
+    pytest.importorskip("jax", reason="bench_jax needs the optional jax")
+    _import(BENCH / "bench_jax.py").main(["--quick"])
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("  ") and "ms" not in line]
+    assert rows[0].split()[0] == "floor:" and len(rows) >= 5
+    assert all(float(r.split()[-2]) > 0 for r in rows)  # the "/ floor" column
 
 
 @pytest.mark.parametrize("per_call", [False, True])

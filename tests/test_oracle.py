@@ -282,6 +282,24 @@ def test_the_package_and_the_kit_work_without_torch(monkeypatch) -> None:
     assert check(NumpyBackend, CASES[:2]).passed
 
 
+def test_the_package_and_the_kit_work_without_jax(monkeypatch) -> None:
+    # jax is optional too: grassmann_ssr.jax_backend imports (its API page builds
+    # without jax), its options are validated without it, and only building a state
+    # or an adapter fails, naming the extra.
+    monkeypatch.setitem(sys.modules, "jax", None)  # `import jax` now raises
+    spec = importlib.util.find_spec("grassmann_ssr.jax_backend")
+    jb = importlib.util.module_from_spec(spec)
+    # registered while it runs, as an import would (dataclasses reads its module);
+    # monkeypatch puts back the module that was there
+    monkeypatch.setitem(sys.modules, spec.name, jb)
+    spec.loader.exec_module(jb)  # a fresh copy, executed without jax
+    for call in (lambda: jb.init((2, 3)), jb.StatefulSSR, jb.oracle_adapters):
+        with pytest.raises(ImportError, match=r"needs JAX: pip install 'grassmann_ssr\[jax\]'"):
+            call()
+    assert jb.SSRConfig(window=3).window == 3
+    assert check(NumpyBackend, CASES[:2]).passed
+
+
 # --------------------------------------------------------------------------- review fixes
 
 
