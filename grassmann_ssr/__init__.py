@@ -13,15 +13,16 @@ toy_recurrent
     A small recurrent reconstructor whose state drifts for real.
 mocap
     Real motion: the NRSfM motion-capture sequences as token frames on G(P, 3).
-oracle, torch_backend
-    The conformance kit for other backends, and the optional PyTorch backend.
+oracle, torch_backend, jax_backend
+    The conformance kit for other backends, and the optional PyTorch and JAX
+    backends.
 """
 
 from . import manifold, mocap, oracle, selfexpr, toy_recurrent, trajectories
 
 __version__ = "0.2.0"
-# torch_backend is not imported here: it needs torch, an optional dependency
-# (``from grassmann_ssr import torch_backend`` imports it on demand).
+# torch_backend and jax_backend are not imported here: they need torch or jax, optional
+# dependencies (``from grassmann_ssr import jax_backend`` imports it on demand).
 __all__ = [
     "__version__",
     "manifold",

@@ -191,26 +191,28 @@ class SSRState:
     """The window of one sample (or of a batch, with leading axes), a JAX pytree.
 
     Built by :func:`init`; every field is an array, ``config`` is static (it
-    is the pytree's auxiliary data, so transformations never trace it).
+    is the pytree's auxiliary data, so transformations never trace it). In
+    the shapes below ``...`` stands for the batch axes, :attr:`batch_shape`
+    (none for one sample).
 
     Attributes
     ----------
     config : SSRConfig
         The options.
-    window : Array, shape (*batch, W, N, D)
+    window : Array, shape (..., W, N, D)
         The ring of the last W states in the input dtype, slot order (the
         slot just written is ``(pos - 1) % W``); :func:`ordered_window` gives
         age order. Empty slots hold 0.
-    sqnorm : Array, shape (*batch, W) or (*batch, W, N)
+    sqnorm : Array, shape (..., W) or (..., W, N)
         Squared norm of each stored state (per token for ``"token"``), in the
         accumulation dtype.
-    count : Array of int32, shape (*batch,)
+    count : Array of int32, shape (...)
         States held, ``min(steps since reset, W)``.
-    pos : Array of int32, shape (*batch,)
+    pos : Array of int32, shape (...)
         The slot the next step writes.
-    n_degenerate : Array of int32, shape (*batch,)
+    n_degenerate : Array of int32, shape (...)
         Degenerate rows since the last reset (up to N per step for ``"token"``).
-    last_weights : Array, shape (*batch, W) or (*batch, N, W)
+    last_weights : Array, shape (..., W) or (..., N, W)
         The last weight row in age order: entry ``-1`` is the current state,
         ``-1 - a`` the state of age ``a``, 0 for empty slots (so
         ``last_weights[..., -count:]`` is selfexpr's ``last_weights``).
@@ -284,7 +286,7 @@ def init(
 
     Parameters
     ----------
-    shape : tuple of int, (N, D) or (*batch, N, D)
+    shape : tuple of int, (N, D) or (..., N, D)
         The state of one sample, ``(N, D)`` (tokens, width); leading axes
         make a batch of independent windows, stepped with ``jax.vmap(step)``
         (one ``vmap`` per leading axis).

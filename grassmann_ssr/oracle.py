@@ -30,10 +30,16 @@ Backend protocol
     ``(B,)`` cumulative degenerate rows per sample since its reset; compared
     exactly when present.
 
+The protocol is how the kit drives a backend, not how a backend must be
+written: a functional backend (whose step returns a new state) is driven
+through a thin object that holds its state between calls, as
+:class:`grassmann_ssr.jax_backend.StatefulSSR` does for the JAX backend.
+
 ``to_backend(array, dtype)`` turns a float64 (or bool) NumPy array into a
 backend array of ``dtype`` (``"float64"``, ``"float32"``, ``"bfloat16"``,
 ``"float16"`` or ``"bool"``); ``to_numpy(x)`` turns a backend array back into
-NumPy. For torch, :func:`grassmann_ssr.torch_backend.oracle_adapters` gives both.
+NumPy. For torch, :func:`grassmann_ssr.torch_backend.oracle_adapters` gives both;
+for JAX, :func:`grassmann_ssr.jax_backend.oracle_adapters`.
 
 A backend must not mutate its input. :func:`check` hands it a private copy of
 each step's states and mask (so the cases' data survive any backend) and

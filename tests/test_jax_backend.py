@@ -507,6 +507,40 @@ def test_frozen_output_configuration_warns_like_the_oracle() -> None:
 
 # --------------------------------------------------------------------------- docs
 
+_SCI = re.compile(r"\$([\d.]+) \\times 10\^\{(-?\d+)\}\$")
+
+
+def _docs_section(title: str) -> str:
+    text = (ROOT / "docs" / "backends.md").read_text(encoding="utf-8")
+    start = text.index(title)
+    return text[start:text.index("\n## ", start)]
+
+
+def test_docs_quote_the_measured_worst_errors(kit_report) -> None:
+    # The table of Section 6 against this run: within a factor of 2 (another CPU may
+    # round the last bits differently; the quoted value must not be stale).
+    section = _docs_section("## 6. The JAX backend")
+    rows = re.findall(r"^\| (float64|float32|bfloat16|float16) \|.*\| (.+) \|$", section, re.M)
+    assert {d for d, _ in rows} == set(oracle.DTYPES)
+    worst = kit_report.worst()
+    for dtype, cell in rows:
+        m = _SCI.search(cell)
+        assert m, cell
+        quoted = float(m[1]) * 10.0 ** int(m[2])
+        assert worst[dtype] / 2 <= quoted <= 2 * worst[dtype], (dtype, quoted, worst[dtype])
+
+
+def test_docs_failing_report_is_the_kits_output() -> None:
+    # The failing report shown in Section 7 is what the kit prints for the broken port.
+    section = _docs_section("## 7. Adding a backend")
+    block = re.search(r"```text\n(case .*?)```", section, re.S)
+    assert block, "docs/backends.md: the failing report of Section 7 is missing"
+    lines = block[1].strip().splitlines()
+    names = [line.split()[0] for line in lines[1:]]
+    report = _check(WindowOfKPlusOne, [BY_NAME[n] for n in names], raise_on_failure=False)
+    assert lines == str(report).splitlines()
+
+
 
 def test_docs_guide_snippet_runs() -> None:
     # The worked example of "Adding a backend" in docs/backends.md runs as written.
