@@ -528,6 +528,11 @@ def test_docs_quote_the_measured_worst_errors(kit_report) -> None:
         assert m, cell
         quoted = float(m[1]) * 10.0 ** int(m[2])
         assert worst[dtype] / 2 <= quoted <= 2 * worst[dtype], (dtype, quoted, worst[dtype])
+    # ... and the number of compiles the kit costs a jitted backend (Section 7).
+    keys = {(tuple(sorted(c.ssr_kwargs.items())), c.dtype, c.states.shape[1:],
+             c.masks is None) for c in CASES}
+    n = re.search(r"canonical cases hold\s+(\d+) distinct", _docs_section("## 7. Adding"))
+    assert n and int(n[1]) == len(keys)
 
 
 def test_docs_failing_report_is_the_kits_output() -> None:
