@@ -13,8 +13,8 @@ place) is measured against
   matrix-vector products over the window (the inner products ``W x`` and the
   combination ``c W``, here with the dot weights ``g / sum g``) and the write
   of the result into one slot of the donated window;
-- the same step with a mask (all True), as CUT3R passes one, and without
-  donation (every call then copies the window);
+- the same step with a mask (all True), as CUT3R passes one, without
+  donation (every call then copies the window), and with token granularity;
 - ``TorchSSR.step`` and the NumPy reference ``selfexpr.SSR.step`` on the same
   states (when torch is installed).
 
@@ -86,10 +86,12 @@ def cases(n: int, d: int) -> list[tuple[str, Callable[[], object]]]:
     plain = jax.jit(jax.vmap(jb.step))
     mask = jnp.ones((1,), bool)
     box = {key: jb.init((1, n, d), "float32", window=K) for key in ("donated", "plain", "mask")}
+    box["token"] = jb.init((1, n, d), "float32", window=K, granularity="token")
     for x in xs[:K]:
         box["donated"], _ = donated(box["donated"], x)
         box["plain"], _ = plain(box["plain"], x)
         box["mask"], _ = donated(box["mask"], x, mask)
+        box["token"], _ = donated(box["token"], x)
 
     def jax_step(i: int, key: str, fn: Callable) -> object:
         box[key], y = fn(box[key], xs[i % len(xs)], mask if key == "mask" else None)
@@ -123,6 +125,8 @@ def cases(n: int, d: int) -> list[tuple[str, Callable[[], object]]]:
          _cycle(lambda i: jax_step(i, "mask", donated))),
         ("jax_backend.step ... jit, not donated (copies the window)",
          _cycle(lambda i: jax_step(i, "plain", plain))),
+        ("jax_backend.step dot/token/corrected, jit, donated",
+         _cycle(lambda i: jax_step(i, "token", donated))),
         ("NumPy selfexpr.SSR.step dot/state/corrected",
          _cycle(lambda i: reg.step(host[i % len(host)][0]))),
     ]
@@ -138,6 +142,10 @@ def cases(n: int, d: int) -> list[tuple[str, Callable[[], object]]]:
     for s in ts[:K]:
         tssr.step(s)
     out.append(("TorchSSR.step dot/state/corrected", _cycle(lambda i: tssr.step(ts[i % len(ts)]))))
+    ttok = TorchSSR(K, granularity="token")
+    for s in ts[:K]:
+        ttok.step(s)
+    out.append(("TorchSSR.step dot/token/corrected", _cycle(lambda i: ttok.step(ts[i % len(ts)]))))
     return out
 
 
@@ -161,7 +169,7 @@ def main(argv: list[str] | None = None) -> None:
           f"XLA_FLAGS={os.environ.get('XLA_FLAGS')!r}, state [1, {n}, {d}] float32, window {K}")
     rows = cases(n, d)
     times = best_times([fn for _, fn in rows], repeats, 3, per_call=True)
-    t_floor, t_numpy = times[0], times[4]
+    t_floor, t_numpy = times[0], times[5]
     print(f"\n  {'case':58s} {'ms':>8s} {'/ floor':>8s} {'/ NumPy':>8s}")
     for (name, _), t in zip(rows, times, strict=True):
         print(f"  {name:58s} {t * 1e3:8.3f} {t / t_floor:8.2f} {t / t_numpy:8.2f}")
