@@ -16,8 +16,9 @@ toy_recurrent
     A small recurrent reconstructor whose state drifts for real.
 mocap
     Real motion: the NRSfM motion-capture sequences as token frames on G(P, 3).
-oracle, torch_backend
-    The conformance kit for other backends, and the optional PyTorch backend.
+oracle, torch_backend, jax_backend
+    The conformance kit for other backends, and the optional PyTorch and JAX
+    backends.
 streams, recording, verdict
     Recorded state streams read block by block in bounded memory and their
     lagged distances; a writer that records a model's states; the diagnosis
@@ -41,8 +42,8 @@ from . import (
 )
 
 __version__ = "0.2.0"
-# torch_backend is not imported here: it needs torch, an optional dependency
-# (``from grassmann_ssr import torch_backend`` imports it on demand).
+# torch_backend and jax_backend are not imported here: they need torch or jax, optional
+# dependencies (``from grassmann_ssr import jax_backend`` imports it on demand).
 __all__ = [
     "__version__",
     "manifold",
