@@ -20,3 +20,15 @@ def test_readme_has_the_two_commands() -> None:
     text = README.read_text(encoding="utf-8")
     assert "experiments/drift_sweep.py" in text
     assert "python -m pytest" in text
+
+
+def test_the_readme_test_command_installs_what_ci_installs() -> None:
+    # CI runs the README's test command after installing the same extras (and the site's).
+    import re
+
+    text = README.read_text(encoding="utf-8")
+    readme = re.search(r'pip install -e "\.\[([\w,]+)\]"[^\n]*python -m pytest', text)
+    ci = re.search(r'pip install --quiet -e "\.\[([\w,]+)\]"',
+                   (README.parent / ".ci" / "run").read_text(encoding="utf-8"))
+    assert readme and ci, "the install line of the README's test command or of .ci/run"
+    assert set(readme[1].split(",")) == set(ci[1].split(",")) - {"docs"}, (readme[1], ci[1])
