@@ -1271,3 +1271,118 @@ def test_karcher_mean_checks_max_iter_and_tol(kwargs, exc, pattern):
     with pytest.raises(exc, match=pattern):
         M.karcher_mean(STACK2, **kwargs)
     assert M.karcher_mean(STACK2, max_iter=np.int64(3), tol=1).shape == STACK2.shape[1:]
+
+
+# ------------------------------------------------------- every message names its argument
+# The names in the messages are the parameters' own (the contract: "name: expected ...,
+# got ..."), whole, for every public function and argument: a caller reads which input
+# was wrong from the first word. Short strings, compared whole.
+def _message(call) -> tuple[type, str]:
+    try:
+        call()
+    except (TypeError, ValueError) as e:
+        return type(e), str(e)
+    raise AssertionError("no exception raised")
+
+
+SAME_N = "U1, U2: expected the same ambient dimension n, got 5 and 6 (shapes (5, 2) and (6, 2))"
+SAME_R = "U1, U2: expected equal ranks r, got 2 and 1"
+STACKS = ("U1, U2: expected leading (stack) axes that broadcast, got shapes (2, 5, 2) and "
+          "(3, 5, 2)")
+TWO_BASES = {
+    "principal_angles": M.principal_angles,
+    "dist_proj": M.dist_proj,
+    "dist": M.dist,
+    "dist_geodesic": M.dist_geodesic,
+    "log": M.log,
+    "geodesic": lambda U1, U2: M.geodesic(U1, U2, 0.5),
+}
+
+
+@pytest.mark.parametrize("fn", sorted(TWO_BASES))
+def test_two_basis_functions_name_each_argument(fn):
+    f = TWO_BASES[fn]
+    for bad, name in ((lambda: f(2.0 * U52, V52), "U1"), (lambda: f(U52, 2.0 * V52), "U2")):
+        exc, msg = _message(bad)
+        assert exc is ValueError and msg.startswith(f"{name}: expected orthonormal columns ("), msg
+    assert _message(lambda: f(U52, U62)) == (ValueError, SAME_N)
+    assert _message(lambda: f(STACK2, np.stack([U52] * 3))) == (ValueError, STACKS)
+    if fn not in ("principal_angles", "dist_proj"):  # these two take unequal ranks
+        assert _message(lambda: f(U52, V52[:, :1])) == (ValueError, SAME_R)
+
+
+def test_one_basis_functions_name_each_argument():
+    stack = np.stack([U52, V52])
+    for call, want in [
+        (lambda: M.projector(np.ones(5)), "U: expected shape (..., n, r) with n >= r >= 1, "
+                                          "got (5,)"),
+        (lambda: M.align(np.ones(5), U52), "X: expected shape (..., n, r) with n >= r >= 1, "
+                                           "got (5,)"),
+        (lambda: M.project_tangent(U52, np.ones(5)),
+         "Z: expected shape (..., n, r) with n >= r >= 1, got (5,)"),
+        # A stack: the message gives the trailing (n, r) of U, not its leading axes.
+        (lambda: M.project_tangent(stack, np.zeros((2, 5, 3))),
+         "Z: expected shape (..., 5, 2), got (2, 5, 3)"),
+        (lambda: M.project_tangent(stack, np.zeros((3, 5, 2))),
+         "U, Z: expected leading (stack) axes that broadcast, got shapes (2, 5, 2) and "
+         "(3, 5, 2)"),
+        (lambda: M.random_tangent(np.ones(5)),
+         "U: expected shape (..., n, r) with n >= r >= 1, got (5,)"),
+        (lambda: M.random_tangent(U52, scale=-1.0), "scale: expected a finite number >= 0, "
+                                                    "got -1.0"),
+        (lambda: M.geodesic(U52, V52, [0.0, np.inf]), "t: expected finite values, got NaN or Inf"),
+        (lambda: M.orthonormalize(np.ones((2, 4, 3))),
+         "A: expected full column rank 3, got numerically rank-deficient columns"),
+        (lambda: M.exp(U52, np.zeros((2, 5, 2, 1))),
+         "H: expected shape (..., 5, 2), got (2, 5, 2, 1)"),
+        (lambda: M.exp(stack, np.zeros((3, 5, 2))),
+         "U, H: expected leading (stack) axes that broadcast, got shapes (2, 5, 2) and "
+         "(3, 5, 2)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    exc, msg = _message(lambda: M.exp(U52, U52))
+    assert exc is ValueError and msg.startswith("H: expected a tangent vector at U (U^T H = 0), "
+                                                "got max |U^T H| = ")
+    assert msg.endswith("; use project_tangent first")
+
+
+def test_random_tangent_default_scale_is_one():
+    # scale=1: the coordinates of H in an orthonormal frame of the tangent space are
+    # standard normal, E ||H||_F^2 = r (n - r).
+    np.testing.assert_array_equal(M.random_tangent(U52, rng=3),
+                                  M.random_tangent(U52, rng=3, scale=1.0))
+    H = M.random_tangent(np.broadcast_to(U52, (4000, 5, 2)), rng=4)
+    assert np.mean(np.sum(H**2, axis=(-2, -1))) == pytest.approx(6.0, rel=0.05)
+
+
+def test_project_tangent_is_orthogonal_to_rounding_for_nearly_vertical_z():
+    # Z = U A + 1e-8 W: one projection leaves a component along U of O(eps ||Z||), 1e-8
+    # of the result; the second pass removes it (U^T H of O(eps ||H||)).
+    rng = np.random.default_rng(31)
+    U = haar_point(9, 3, rng)
+    W = M.random_tangent(U, rng=rng)
+    Z = U @ rng.standard_normal((3, 3)) + 1e-8 * W
+    H = M.project_tangent(U, Z)
+    assert np.linalg.norm(U.T @ H) <= 1e-14 * np.linalg.norm(H)
+    assert_allclose(H, 1e-8 * W, rtol=1e-6, atol=0)
+
+
+def test_orthonormalize_rank_test_is_relative_to_each_matrix():
+    # The rank test compares each pivot with n eps times the largest pivot OF ITS OWN
+    # matrix: a full-rank matrix passes at any scale, also in a stack beside a larger one.
+    rng = np.random.default_rng(32)
+    A = rng.standard_normal((2, 6, 3))
+    Q = M.orthonormalize(A)
+    for scale in (1e-30, 1e30):
+        assert_allclose(M.orthonormalize(scale * A), Q, atol=1e-14)
+    assert_allclose(M.orthonormalize(np.stack([A[0], 1e-20 * A[1]])), Q, atol=1e-14)
+    # The bound itself: a pivot of exactly n eps times the largest is rank deficient; the
+    # next double above it is not. (Householder QR of these columns is exact: R = A.)
+    for n in (3, 5):
+        t = n * EPS
+        B = np.zeros((n, 2))
+        B[0, 0], B[1, 1] = 1.0, t
+        with pytest.raises(ValueError, match=r"^A: expected full column rank 2"):
+            M.orthonormalize(B)
+        B[1, 1] = np.nextafter(t, 1.0)
+        assert_allclose(M.orthonormalize(B), np.eye(n)[:, :2], atol=0)

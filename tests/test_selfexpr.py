@@ -835,3 +835,240 @@ def test_a_rejected_first_step_leaves_no_buffer():
     assert reg.window_states().shape == (0,) and reg.gram().shape == (0, 0)
     # ... so a stream of another shape may start right away.
     np.testing.assert_array_equal(reg.step(np.ones(3)), np.ones(3))
+
+
+# ------------------------------------------- boundaries and messages found by a mutation run
+# docs/mutation.md: behaviour the tests above left open (the softmax at large logits, the
+# overflow fallback, "lsr" rows without a source among rows with one, the retractions' rank
+# tests at their bound and at any scale, every message of combine_window).
+def _message(call) -> tuple[type, str]:
+    try:
+        call()
+    except (TypeError, ValueError) as e:
+        return type(e), str(e)
+    raise AssertionError("no exception raised")
+
+
+def _softmax_oracle(G, tau, exclude_self=False):
+    """Row softmax of G / tau by scipy (its own max shift), diagonal excluded if asked."""
+    from scipy.special import softmax
+
+    logits = G / tau
+    if exclude_self:
+        logits = np.where(np.eye(G.shape[-1], dtype=bool), -np.inf, logits)
+    return softmax(logits, axis=-1)
+
+
+@pytest.mark.parametrize("exclude_self", [False, True])
+def test_softmax_with_logits_far_beyond_the_exponent_range(exclude_self):
+    # States of very different norms: the logits of one window span ~1e4, far beyond
+    # exp's range (~709), so each row must be shifted by its own max (a shared shift
+    # underflows the small rows to 0; none overflows the large ones to inf).
+    S = np.array([[100.0, 0.0], [1.0, 2.0], [3.0, 1.0], [99.0, 1.0]])
+    G = S @ S.T
+    for tau in (1.0, 7.5):
+        C, info = affinity(S, "softmax", temperature=tau, exclude_self=exclude_self,
+                           return_info=True)
+        np.testing.assert_allclose(C, _softmax_oracle(G, tau, exclude_self), rtol=1e-12,
+                                   atol=1e-300)
+        assert info.n_degenerate == 0 and info.temperature == tau
+    # Per token, a given temperature is reported for every token.
+    T = np.stack([S, S[::-1]], axis=1)  # (k, N=2, D=2)
+    C, info = affinity(T, "softmax", temperature=2.0, granularity="token", return_info=True)
+    np.testing.assert_array_equal(info.temperature, [2.0, 2.0])
+    np.testing.assert_allclose(C[0], _softmax_oracle(G, 2.0), rtol=1e-12, atol=1e-300)
+
+
+def test_softmax_default_temperature_is_the_mean_squared_norm():
+    rng = np.random.default_rng(40)
+    S = rng.standard_normal((5, 3)) + 1.0
+    G = S @ S.T
+    tau = float(np.mean(np.diag(G)))
+    C, info = affinity(S, "softmax", return_info=True)
+    assert info.temperature == pytest.approx(tau, rel=1e-15)
+    np.testing.assert_allclose(C, _softmax_oracle(G, tau), rtol=1e-13)
+
+
+def test_overflowing_inner_products_pass_every_state_through():
+    # A finite window whose inner products overflow: no weight can be trusted, every row
+    # is the identity row and counted as degenerate, for every kind.
+    S = np.full((3, 4), 1e200)
+    with np.errstate(over="ignore"):
+        for kind in FLAT_KINDS:
+            C, info = affinity(S, kind, return_info=True)
+            np.testing.assert_array_equal(C, np.eye(3))
+            assert info.degenerate.tolist() == [True] * 3 and info.n_degenerate == 3
+            assert info.temperature is None
+            np.testing.assert_array_equal(ssr(S, kind).window, S)
+        C = affinity(S.reshape(3, 2, 2), "dot", granularity="token")
+        np.testing.assert_array_equal(C, np.broadcast_to(np.eye(3), (2, 3, 3)))
+
+
+def test_lsr_exclude_self_falls_back_only_on_rows_without_a_source():
+    # x and y are correlated, z is orthogonal to both: z has no source (its row is 0 and
+    # falls back to e_z), while x and y reconstruct each other as ridge regression says.
+    x, y, z = np.array([1.0, 1.0, 0.0]), np.array([1.0, 0.5, 0.0]), np.array([0.0, 0.0, 2.0])
+    S = np.stack([x, y, z])
+    ridge = 0.1
+    C, info = affinity(S, "lsr", exclude_self=True, ridge=ridge, return_info=True)
+    assert info.degenerate.tolist() == [False, False, True] and info.n_degenerate == 1
+    np.testing.assert_array_equal(C[2], [0.0, 0.0, 1.0])
+    lam = ridge * np.mean(np.sum(S * S, axis=1))
+    for i, j in ((0, 1), (1, 0)):  # one source: c = <S_i, S_j> / (|S_j|^2 + lam)
+        assert C[i, j] == pytest.approx(S[i] @ S[j] / (S[j] @ S[j] + lam), rel=1e-13)
+        assert C[i, i] == 0.0 and C[i, 2] == pytest.approx(0.0, abs=1e-15)
+    np.testing.assert_allclose(ssr(S, "lsr", exclude_self=True, ridge=ridge).window[2], z,
+                               rtol=0, atol=0)
+
+
+def test_cosine_with_an_all_zero_state():
+    # A zero state has no direction: its own row falls back to the identity row, and it
+    # gets weight 0 in every other row (not NaN).
+    x, y = np.array([3.0, 4.0]), np.array([1.0, 0.0])
+    S = np.stack([x, np.zeros(2), y])
+    C, info = affinity(S, "cosine", return_info=True)
+    assert info.degenerate.tolist() == [False, True, False]
+    cos = 0.6  # <x, y> / (|x| |y|)
+    np.testing.assert_allclose(C, [[1 / (1 + cos), 0.0, cos / (1 + cos)], [0.0, 1.0, 0.0],
+                                   [cos / (1 + cos), 0.0, 1 / (1 + cos)]], rtol=1e-15)
+
+
+def test_combine_window_messages_name_the_argument():
+    rng = np.random.default_rng(42)
+    S, _ = _near_bases(rng, 3, 5, 2)
+    for call, want in [
+        (lambda: combine_window(S, np.ones((2, 2))),
+         "C: expected shape (m, 3) or (N, m, 3), got (2, 2)"),
+        (lambda: combine_window(S, np.ones(3)), "C: expected shape (m, 3) or (N, m, 3), got (3,)"),
+        (lambda: combine_window(S, np.ones((1, 1, 1, 3))),
+         "C: expected shape (m, 3) or (N, m, 3), got (1, 1, 1, 3)"),
+        (lambda: combine_window(S, [[np.nan, 1.0, 1.0]]),
+         "C: expected finite weights, got NaN or Inf"),
+        (lambda: combine_window(S, np.ones((4, 2, 3)), combine="projector"),
+         "C: per-token weights (N, m, k) support only combine='linear' without retraction"),
+        (lambda: combine_window(S, np.ones((4, 2, 3)), retraction="qr"),
+         "C: per-token weights (N, m, k) support only combine='linear' without retraction"),
+        (lambda: combine_window(np.ones((3, 2, 5)), np.ones((1, 3)), retraction="qr"),
+         "retraction: expected a window of bases (k, n, r) with n >= r, got (3, 2, 5)"),
+        (lambda: combine_window(np.ones((3, 4)), np.ones((1, 3)), retraction="polar"),
+         "retraction: expected a window of bases (k, n, r) with n >= r, got (3, 4)"),
+        (lambda: combine_window(S, np.ones((1, 3)), combine="projector", retraction="qr"),
+         "retraction: combine='projector' takes none, got 'qr'"),
+        (lambda: combine_window(np.ones((3, 4)), np.ones((1, 3)), combine="projector"),
+         "S: combine='projector' expects a window of bases (k, n, r), got (3, 4)"),
+        (lambda: combine_window(np.ones((3, 5, 2)), np.ones((4, 1, 3))),
+         "C: per-token weights (4, 1, 3) need token states (k, 4, D), got (3, 5, 2)"),
+        (lambda: combine_window(np.ones((3, 10)), np.ones((4, 1, 3))),
+         "C: per-token weights (4, 1, 3) need token states (k, 4, D), got (3, 10)"),
+        (lambda: combine_window(np.ones(3), [[1.0]]),
+         "S: expected a window of shape (k, *state_shape) with k >= 1 and non-empty states, "
+         "got (3,)"),
+        (lambda: combine_window(np.stack([S[0], -S[0]]), [[0.5, 0.5]], retraction="qr"),
+         "retraction='qr': the combination is rank deficient (A: expected full column rank "
+         "2, got numerically rank-deficient columns)"),
+        (lambda: combine_window(np.stack([S[0], -S[0]]), [[0.5, 0.5]], retraction="polar"),
+         "retraction='polar': the combination is rank deficient (smallest singular value 0)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    exc, msg = _message(lambda: combine_window(S, [[-0.25, 0.5, 0.75]], combine="projector"))
+    assert exc is ValueError
+    assert msg.startswith("weights: combine='projector' needs non-negative weights (a "
+                          "weighted extrinsic mean), got min -0.25; use a non-negative")
+
+
+def test_combine_window_square_bases_and_partial_rows():
+    # n == r is a (trivial) basis: retractions accept it, and the polar factor of an
+    # orthogonal combination is orthogonal.
+    rng = np.random.default_rng(43)
+    Q = np.stack([haar_orthogonal(3, rng) for _ in range(2)])
+    out = combine_window(Q, [[0.5, 0.5]], retraction="polar")[0]
+    np.testing.assert_allclose(out.T @ out, np.eye(3), atol=1e-14)
+    # m < k rows with "projector": row i is the mean expressed closest to state k - m + i.
+    S, _ = _near_bases(rng, 4, 6, 2, scale=0.05)
+    W = np.array([[0.1, 0.2, 0.3, 0.4], [0.4, 0.3, 0.2, 0.1]])
+    out = combine_window(S, W, combine="projector")
+    for i in range(2):
+        mean = mf.mean_proj(S, W[i])
+        np.testing.assert_allclose(out[i], mf.align(mean, S[2 + i]), atol=1e-13)
+
+
+@pytest.mark.parametrize("retraction", ["polar", "qr"])
+def test_retractions_are_scale_invariant_and_their_rank_test_is_relative(retraction):
+    # The retracted basis of c X is that of X for every c > 0: both rank tests compare the
+    # smallest singular value or pivot with max(n, r) eps (n eps) times the largest.
+    rng = np.random.default_rng(44)
+    S, _ = _near_bases(rng, 2, 6, 3)
+    ref = combine_window(S, [[0.5, 0.5]], retraction=retraction)
+    for c in (1e-30, 1e30):
+        np.testing.assert_allclose(combine_window(S, [[0.5 * c, 0.5 * c]],
+                                                  retraction=retraction), ref, atol=1e-14)
+    if retraction == "polar":
+        # The bound: singular values (1, t) with t = max(n, r) eps are rank deficient, the
+        # next double above is not (the SVD of these columns is exact).
+        for n in (3, 5):
+            X = np.zeros((1, n, 2))
+            X[0, 0, 0], X[0, 1, 1] = 1.0, n * np.finfo(np.float64).eps
+            with pytest.raises(ValueError, match=r"^retraction='polar': the combination is "):
+                combine_window(X, [[1.0]], retraction="polar")
+            X[0, 1, 1] = np.nextafter(X[0, 1, 1], 1.0)
+            np.testing.assert_array_equal(combine_window(X, [[1.0]], retraction="polar")[0],
+                                          np.eye(n)[:, :2])
+
+
+def test_streaming_messages_name_the_argument():
+    warn = pytest.warns(UserWarning, match="exclude_self=True")
+    for call, exc, want in [
+        (lambda: SSR().step(3.0), ValueError, "state: expected a non-empty array, got shape ()"),
+        (lambda: Identity().step(np.ones(0)), ValueError,
+         "state: expected a non-empty array, got shape (0,)"),
+        (lambda: SSR(granularity="token").step(np.ones(3)), ValueError,
+         "state: granularity='token' expects a token state (N, D), got (3,)"),
+        (lambda: SSR(retraction="qr").step(np.ones((2, 5))), ValueError,
+         "state: expected a basis (n, r) with n >= r, got (2, 5)"),
+        (lambda: SSR(affinity="projection", combine="projector").step(np.ones(5)), ValueError,
+         "state: expected a basis (n, r) with n >= r, got (5,)"),
+        (lambda: FuseAlpha(0.5, retraction="qr").step(np.ones((2, 5))), ValueError,
+         "state: a retraction expects a basis (n, r) with n >= r, got (2, 5)"),
+        (lambda: SSR(granularity="token", affinity="projection"), ValueError,
+         "granularity: 'token' supports only combine='linear' without retraction and the "
+         "affinities 'dot', 'softmax', 'cosine', 'lsr'"),
+        (lambda: SSR(granularity="token", retraction="qr"), ValueError,
+         "granularity: 'token' supports only combine='linear' without retraction and the "
+         "affinities 'dot', 'softmax', 'cosine', 'lsr'"),
+        (lambda: SSR(combine="projector", retraction="polar"), ValueError,
+         "retraction: combine='projector' takes none, got 'polar'"),
+        (lambda: SSR(affinity="projection", combine="linear"), ValueError,
+         "retraction: affinity='projection' with combine='linear' and feed='corrected' needs "
+         "'polar' or 'qr' so that the window holds bases, got None"),
+        (lambda: SSR(exclude_self=1), TypeError, "exclude_self: expected a bool, got int"),
+        (lambda: affinity(np.ones((2, 3)), exclude_self="yes"), TypeError,
+         "exclude_self: expected a bool, got str"),
+        (lambda: affinity(np.ones((2, 3, 1)), "projection", granularity="token"), ValueError,
+         "granularity: kind='projection' supports only 'state', got 'token'"),
+        (lambda: affinity(np.ones((2, 3)), "projection"), ValueError,
+         "S: kind='projection' expects a window of bases (k, n, r), got (2, 3)"),
+        (lambda: affinity(np.ones((2, 3)), "lsr", ridge=-1.0), ValueError,
+         "ridge: expected a finite number > 0, got -1.0"),
+        (lambda: SSR(affinity="lsr", ridge=0.0), ValueError,
+         "ridge: expected a finite number > 0, got 0.0"),
+    ]:
+        assert _message(call) == (exc, want)
+    reg = SSR(window=2)
+    reg.step(np.ones(3))
+    assert _message(lambda: reg.step(np.ones(4))) == (
+        ValueError, "state: expected shape (3,) (the shape of the buffered states), got (4,); "
+                    "call reset() to start a sequence of another shape")
+    with warn:
+        SSR(exclude_self=True)
+
+
+def test_streaming_output_dtypes():
+    # float32 stays float32 (buffers and result); every other dtype is float64.
+    for dtype, want in ((np.float32, np.float32), (np.float16, np.float64),
+                        (np.int64, np.float64), (np.float64, np.float64)):
+        for reg in (SSR(window=3), SSR(window=3, granularity="token"), FuseAlpha(0.5),
+                    Identity()):
+            for _ in range(3):
+                y = reg.step(np.arange(1, 7).reshape(2, 3).astype(dtype))
+            assert y.dtype == want, (type(reg).__name__, dtype)
+        assert reg.step(np.ones((2, 3))).dtype == want  # the first state's dtype is kept

@@ -24,6 +24,7 @@ survivor, its ``file:line`` and diff (``WORK/survivors.md``). CI does not run it
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import shutil
@@ -98,13 +99,55 @@ def _summarise(work: Path) -> dict:
     return out
 
 
-def run(target: str, work: Path, max_children: int | None) -> dict:
-    """Mutate one target in a scratch copy at ``work``; the summary."""
+def _source_digests(target: str) -> dict[str, str]:
+    """SHA-256 of each mutated file of ``target`` (in the scratch layout's names)."""
+    out = {}
+    for rel in TARGETS[target][0]:
+        name = "experiments" + rel[len("src"):] if rel.startswith("src/") else rel
+        out[rel] = hashlib.sha256((ROOT / name).read_bytes()).hexdigest()
+    return out
+
+
+def _merge_rerun(previous: dict, rerun: dict) -> dict:
+    """The full counts after rerunning only ``previous``'s survivors.
+
+    Every mutant that ``previous`` did not list as a survivor keeps its verdict (the
+    source is the same and the tests were only added to); each survivor takes the
+    verdict of the rerun.
+    """
+    status = {(s["file"], s["key"]): s for s in rerun["survivors"]}
+    files = {f: Counter(c) for f, c in previous["files"].items()}
+    for s in previous["survivors"]:
+        files[s["file"]][s["status"]] -= 1
+        files[s["file"]]["survived" if (s["file"], s["key"]) in status else "killed"] += 1
+    out = dict(rerun)
+    out["files"] = {f: dict(sorted((k, v) for k, v in c.items() if v)) for f, c in files.items()}
+    out["survivors"] = [status[(s["file"], s["key"])] for s in previous["survivors"]
+                        if (s["file"], s["key"]) in status]
+    return out
+
+
+def run(target: str, work: Path, max_children: int | None,
+        previous: dict | None = None) -> dict:
+    """Mutate one target in a scratch copy at ``work``; the summary.
+
+    With ``previous`` (the ``summary.json`` of an earlier full run of the same source),
+    only that run's survivors are run again, and the counts are merged.
+    """
+    digests = _source_digests(target)
+    if previous is not None and previous.get("source_sha256") != digests:
+        raise SystemExit(f"{target}: the mutated source changed since the previous run; "
+                         "a rerun of its survivors would not be a score (run it in full)")
     _scratch(target, work)
     env = {**os.environ, "HYPOTHESIS_PROFILE": os.environ.get("HYPOTHESIS_PROFILE", "ci")}
     cmd = [sys.executable, "-m", "mutmut", "run"]
     if max_children:
         cmd += ["--max-children", str(max_children)]
+    if previous is not None:
+        names = [s["key"] for s in previous["survivors"]]
+        if not names:
+            raise SystemExit(f"{target}: the previous run left no survivors to rerun")
+        cmd += names
     t0 = time.perf_counter()
     with open(work / "mutmut.log", "w", encoding="utf-8") as log:
         proc = subprocess.run(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -112,7 +155,11 @@ def run(target: str, work: Path, max_children: int | None) -> dict:
     res = subprocess.run([sys.executable, __file__, "--summarise", str(work)], check=True,
                          capture_output=True, text=True)
     summary = {"target": target, "wall_s": round(wall, 1), "returncode": proc.returncode,
-               **json.loads(res.stdout)}
+               "source_sha256": digests, **json.loads(res.stdout)}
+    if previous is not None:
+        summary = _merge_rerun(previous, summary)
+        summary["rerun_of_survivors"] = {"previous_wall_s": previous["wall_s"],
+                                         "rerun": len(previous["survivors"])}
     (work / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
     lines = [f"# {target}: surviving mutants", ""]
     for s in summary["survivors"]:
@@ -133,9 +180,21 @@ def main(argv: list[str] | None = None) -> int:
                    help="scratch folder; each target runs in WORK/TARGET")
     p.add_argument("--max-children", type=int, default=None,
                    help="parallel mutant workers (mutmut's default: the CPU count)")
+    p.add_argument("--rerun-survivors", type=Path, default=None, metavar="SUMMARY",
+                   help="run only the survivors listed in SUMMARY (the summary.json of an "
+                        "earlier full run of the same, unchanged source; tests only added) "
+                        "and merge its counts; one target")
     args = p.parse_args(argv)
+    previous = None
+    if args.rerun_survivors is not None:
+        if len(args.targets) != 1:
+            p.error("--rerun-survivors takes one target")
+        previous = json.loads(args.rerun_survivors.read_text(encoding="utf-8"))
+        if previous.get("target") != args.targets[0]:
+            p.error(f"--rerun-survivors: {args.rerun_survivors} is not a summary of "
+                    f"{args.targets[0]}")
     for target in args.targets:
-        s = run(target, args.work / target, args.max_children)
+        s = run(target, args.work / target, args.max_children, previous)
         print(f"{target}: {s['wall_s']} s (mutmut exit {s['returncode']})")
         for f, counts in s["files"].items():
             killed = counts.get("killed", 0) + counts.get("timeout", 0)
