@@ -1386,3 +1386,36 @@ def test_orthonormalize_rank_test_is_relative_to_each_matrix():
             M.orthonormalize(B)
         B[1, 1] = np.nextafter(t, 1.0)
         assert_allclose(M.orthonormalize(B), np.eye(n)[:, :2], atol=0)
+
+
+def test_karcher_mean_messages_defaults_and_stacks():
+    Us, w = _spread_set(seed=13, k=3)
+    for call, want in [
+        (lambda: M.karcher_mean(Us[0]), "Us: expected a stack of shape (..., k, n, r), got "
+                                        "(6, 2)"),
+        (lambda: M.mean_proj(Us[0]), "Us: expected a stack of shape (..., k, n, r), got (6, 2)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    for call, name in ((lambda: M.karcher_mean(2 * Us), "Us"),
+                       (lambda: M.karcher_mean(Us, init=2 * Us[0]), "init")):
+        exc, msg = _message(call)
+        assert exc is ValueError and msg.startswith(f"{name}: expected orthonormal columns ("), msg
+    # The default start is the extrinsic mean of the same weighted set: the same iterates.
+    X, info = M.karcher_mean(Us, w, return_info=True)
+    wn = w / w.sum(axis=-1, keepdims=True)  # the weights as karcher_mean normalises them
+    X0, info0 = M.karcher_mean(Us, w, init=M.mean_proj(Us, wn), return_info=True)
+    np.testing.assert_array_equal(X, X0)
+    assert int(info.iterations) == int(info0.iterations) and info.iterations.dtype == np.int64
+    # A stack: a set of equal points converges at its start (0 iterations) while its
+    # neighbour iterates; each problem has its own count and gradient norm.
+    same = np.stack([Us[0]] * 3)
+    Xs, infos = M.karcher_mean(np.stack([same, Us]), np.stack([w, w]), return_info=True)
+    assert infos.iterations.tolist() == [0, int(info.iterations)]
+    assert float(infos.grad_norm[0]) <= 1e-15 and bool(np.all(infos.converged))
+    np.testing.assert_array_equal(Xs[1], X)
+    # The default cap is 200 iterations (a tolerance no iteration reaches).
+    with pytest.warns(ConvergenceWarning, match=r"^karcher_mean: 1 set\(s\) did not converge "
+                                                r"in 200 iterations \(gradient norm .* > tol "
+                                                r"1e-300\)$"):
+        _, info = M.karcher_mean(Us, w, tol=1e-300, return_info=True)
+    assert int(info.iterations) == 200 and not bool(info.converged)

@@ -658,3 +658,62 @@ def test_block_bootstrap_indices_are_blocks_of_consecutive_times():
                       ((5, 2, -1), r"^n_boot: ")]:
         with pytest.raises(ValueError, match=msg):
             block_bootstrap_indices(*args)
+
+
+# ------------------------------------------- defaults, scalars and edges (a mutation run's gaps)
+def test_predicted_ratio_defaults_shapes_and_degenerate_models():
+    # Open loop, raw feed (the defaults): rho = (v^2 (k - 1)^2 / 4 + c / k) / c, c = sigma^2 s.
+    sigma, v, n, r = 0.02, 0.003, 16, 2
+    c = sigma**2 * r * (n - r)
+    ks = np.arange(1, 6)
+    want = (v**2 * (ks - 1) ** 2 / 4 + c / ks) / c
+    got = predicted_ratio(ks, sigma, v, n, r)
+    assert isinstance(got, np.ndarray) and got.shape == (5,)
+    np.testing.assert_allclose(got, want, rtol=1e-13)
+    one = predicted_ratio(3, sigma, v, n, r)
+    assert type(one) is float and one == pytest.approx(want[2], rel=1e-13)
+    assert predicted_ratio(3, sigma, v, n, r, feed="raw", memory=0.0, loop="cascade") == one
+    # No noise: a model without memory is exact, so any lag makes the ratio infinite (k = 2)
+    # and k = 1 is 0 / 0; neither raises nor warns.
+    with np.errstate(all="raise"):
+        assert predicted_ratio(2, 0.0, v, n, r) == math.inf
+        assert math.isnan(predicted_ratio(1, 0.0, v, n, r))
+        assert np.isnan(predicted_ratio(ks, 0.0, 0.0, n, r)).all()
+
+
+def test_diagnosis_predicted_ratio_defaults_and_a_static_exact_stream():
+    import dataclasses
+
+    from grassmann_ssr.theory import diagnose_distances
+
+    lags = np.arange(1.0, 9.0)
+    v2, c, beta = 1e-5, 4e-4, 0.3
+    gamma = v2 * lags**2 + 2 * c * (1 - beta**lags)
+    d = diagnose_distances(np.repeat(gamma[:, None], 16, axis=1), n_boot=0)
+    noise, mem = d.noise, d.memory
+    for k in (1, 3, 6):
+        g = total_filter(k, feed="raw", memory=mem, loop="cascade")
+        want = g.msd(d.speed, noise) / exponential_filter(mem).msd(d.speed, noise)
+        assert d.predicted_ratio(k) == pytest.approx(want, rel=1e-13)
+        assert d.predicted_ratio(k) == d.predicted_ratio(k, "raw", "cascade")
+    # A static stream without noise: the model's MSD is 0, so no ratio is defined.
+    static = dataclasses.replace(d, speed=0.0, noise=0.0)
+    assert math.isnan(static.predicted_ratio(3))
+
+
+def test_filter_impulse_response_length():
+    f = ssr_filter(3)
+    np.testing.assert_allclose(f.impulse_response(1), [1 / 3], rtol=1e-15)
+    np.testing.assert_allclose(f.impulse_response(5), [1 / 3] * 3 + [0.0] * 2, rtol=1e-15)
+    for bad, exc, msg in ((0, ValueError, r"^length: expected an int >= 1, got 0$"),
+                          (2.0, TypeError, r"^length: expected an int, got float 2.0$")):
+        with pytest.raises(exc, match=msg):
+            f.impulse_response(bad)
+
+
+def test_block_bootstrap_indices_default_seed_and_a_series_of_one():
+    from grassmann_ssr.theory import block_bootstrap_indices
+
+    np.testing.assert_array_equal(block_bootstrap_indices(30, 4, 5),
+                                  block_bootstrap_indices(30, 4, 5, rng=0))
+    assert block_bootstrap_indices(1, 1, 3).tolist() == [[0], [0], [0]]
