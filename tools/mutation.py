@@ -48,8 +48,13 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
 }
 
 
-def _scratch(target: str, work: Path) -> None:
-    """A copy of the working tree (tracked and untracked, not ignored) laid out for mutmut."""
+def _scratch(target: str, work: Path, deselect: list[str] = ()) -> None:
+    """A copy of the working tree (tracked and untracked, not ignored) laid out for mutmut.
+
+    ``deselect``: pytest node-id prefixes left out of the target's tests (``--deselect``).
+    A mutant that a left-out test alone would kill then counts as a survivor, so a score
+    measured that way is a lower bound of the score with every test.
+    """
     if work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True)
@@ -69,6 +74,7 @@ def _scratch(target: str, work: Path) -> None:
     text = pyproject.read_text(encoding="utf-8")
     head = "[tool.mutmut]\n"
     assert text.count(head) == 1, "pyproject.toml needs one [tool.mutmut] table"
+    tests = [*tests, *(f"--deselect={d}" for d in deselect)]
     table = (f"source_paths = {json.dumps(sources)}\n"
              f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n")
     pyproject.write_text(text.replace(head, head + table), encoding="utf-8")
@@ -128,7 +134,7 @@ def _merge_rerun(previous: dict, rerun: dict) -> dict:
 
 
 def run(target: str, work: Path, max_children: int | None,
-        previous: dict | None = None) -> dict:
+        previous: dict | None = None, deselect: list[str] = ()) -> dict:
     """Mutate one target in a scratch copy at ``work``; the summary.
 
     With ``previous`` (the ``summary.json`` of an earlier full run of the same source),
@@ -138,7 +144,7 @@ def run(target: str, work: Path, max_children: int | None,
     if previous is not None and previous.get("source_sha256") != digests:
         raise SystemExit(f"{target}: the mutated source changed since the previous run; "
                          "a rerun of its survivors would not be a score (run it in full)")
-    _scratch(target, work)
+    _scratch(target, work, deselect)
     env = {**os.environ, "HYPOTHESIS_PROFILE": os.environ.get("HYPOTHESIS_PROFILE", "ci")}
     cmd = [sys.executable, "-m", "mutmut", "run"]
     if max_children:
@@ -155,7 +161,8 @@ def run(target: str, work: Path, max_children: int | None,
     res = subprocess.run([sys.executable, __file__, "--summarise", str(work)], check=True,
                          capture_output=True, text=True)
     summary = {"target": target, "wall_s": round(wall, 1), "returncode": proc.returncode,
-               "source_sha256": digests, **json.loads(res.stdout)}
+               "source_sha256": digests, "deselected": list(deselect),
+               **json.loads(res.stdout)}
     if previous is not None:
         summary = _merge_rerun(previous, summary)
         summary["rerun_of_survivors"] = {"previous_wall_s": previous["wall_s"],
@@ -184,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="run only the survivors listed in SUMMARY (the summary.json of an "
                         "earlier full run of the same, unchanged source; tests only added) "
                         "and merge its counts; one target")
+    p.add_argument("--deselect", action="append", default=[], metavar="NODEID",
+                   help="leave out the tests with this pytest node-id prefix (repeatable): "
+                        "the score is then a lower bound of the score with every test")
     args = p.parse_args(argv)
     previous = None
     if args.rerun_survivors is not None:
@@ -194,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--rerun-survivors: {args.rerun_survivors} is not a summary of "
                     f"{args.targets[0]}")
     for target in args.targets:
-        s = run(target, args.work / target, args.max_children, previous)
+        s = run(target, args.work / target, args.max_children, previous, args.deselect)
         print(f"{target}: {s['wall_s']} s (mutmut exit {s['returncode']})")
         for f, counts in s["files"].items():
             killed = counts.get("killed", 0) + counts.get("timeout", 0)
