@@ -717,3 +717,237 @@ def test_block_bootstrap_indices_default_seed_and_a_series_of_one():
     np.testing.assert_array_equal(block_bootstrap_indices(30, 4, 5),
                                   block_bootstrap_indices(30, 4, 5, rng=0))
     assert block_bootstrap_indices(1, 1, 3).tolist() == [[0], [0], [0]]
+
+
+# ----------------------------------------------------- optimal_window against mpmath, its ties
+@pytest.mark.parametrize("a", [1e-6, 0.3, 4.0, 250.0, 1e6, 1e15, 1e40, 1e120])
+def test_optimal_window_raw_is_the_root_of_the_cubic_to_rounding(a):
+    # k_c is the real root > 1 of k^2 (k - 1) = a, a = 2 sigma^2 s / v^2: against mpmath
+    # at 50 digits (np.roots alone is far off for large a; Newton polishes it).
+    import mpmath
+
+    n, r, v = 6, 2, 1e-3
+    sigma = math.sqrt(a * v * v / (2 * r * (n - r)))
+    a_eff = 2.0 * (sigma * sigma * r * (n - r)) / (v * v)  # the a the function sees
+    with mpmath.workdps(50):
+        roots = mpmath.polyroots([1, -1, 0, -mpmath.mpf(a_eff)], maxsteps=200, extraprec=200)
+        root = max(mpmath.re(z) for z in roots if abs(mpmath.im(z)) < 1e-30 * abs(z))
+    kc = optimal_window(sigma, v, n, r, integer=False)
+    assert kc == pytest.approx(float(root), rel=4e-16)
+
+
+@pytest.mark.parametrize("ratio", [0.05, 1.0, 30.0, 1e5, 1e30])
+def test_optimal_window_corrected_is_the_root_of_the_slope(ratio):
+    # The stationary point of v^2 k^2 (k - 1)^2 / 4 + 2 c / (k (k + 1)), by mpmath; the
+    # bisection stops at a relative width of 1e-14.
+    import mpmath
+
+    n, r, v = 5, 1, 1e-2
+    sigma = ratio * v
+    c = sigma * sigma * r * (n - r)
+    with mpmath.workdps(50):
+        def slope(k):
+            q = k * (k + 1)
+            return (mpmath.mpf(v) ** 2 * k * (k - 1) * (2 * k - 1) / 2
+                    - 2 * mpmath.mpf(c) * (2 * k + 1) / (q * q))
+        lo, hi = mpmath.mpf(1), mpmath.mpf(2)
+        while slope(hi) < 0:
+            lo, hi = hi, 2 * hi
+        for _ in range(200):  # bisection at 50 digits
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if slope(mid) < 0 else (lo, mid)
+        root = (lo + hi) / 2
+    kc = optimal_window(sigma, v, n, r, feed="corrected", integer=False)
+    assert kc == pytest.approx(float(root), rel=2e-14)
+
+
+def test_optimal_window_ties_go_to_the_smaller_window():
+    # Exact ties of the MSD between floor(k_c) and ceil(k_c): raw feed, G(3, 1), v = 1,
+    # sigma = 1.5 gives MSD(2) = MSD(3) = 2.5; corrected feed, G(7, 1), sigma = 0.5 gives
+    # MSD(1) = MSD(2) = 1.5 (every operation exact in binary).
+    np.testing.assert_array_equal(predicted_msd(np.array([2.0, 3.0]), 1.5, 1.0, 3, 1), 2.5)
+    assert optimal_window(1.5, 1.0, 3, 1) == 2
+    assert 2 < optimal_window(1.5, 1.0, 3, 1, integer=False) < 3
+    np.testing.assert_array_equal(
+        predicted_msd(np.array([1.0, 2.0]), 0.5, 1.0, 7, 1, feed="corrected"), 1.5)
+    assert optimal_window(0.5, 1.0, 7, 1, feed="corrected") == 1
+    # ... and just off the tie the better window wins.
+    assert optimal_window(1.5 * (1 + 1e-9), 1.0, 3, 1) == 3
+    assert optimal_window(0.5 * (1 + 1e-9), 1.0, 7, 1, feed="corrected") == 2
+    assert type(optimal_window(1.5, 1.0, 3, 1)) is int
+
+
+# ----------------------------------------------------------- the diagnostic's fit and bootstrap
+def _nnls_fit(lags, gamma):
+    """The relative-residual fit of the variogram by scipy: NNLS for (v^2, c) at each beta,
+    the best beta on a fine grid then refined by a bounded scalar minimiser."""
+    from scipy.optimize import minimize_scalar, nnls
+
+    w = 1.0 / gamma
+    def fit(beta):
+        A = np.stack([lags**2 * w, 2 * (1 - beta**lags) * w], axis=1)
+        x, res = nnls(A, gamma * w)
+        return res**2, x
+    grid = np.linspace(0.0, 0.995, 400)
+    i = int(np.argmin([fit(b)[0] for b in grid]))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    best = minimize_scalar(lambda b: fit(b)[0], bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-10})
+    cands = [(fit(b)[0], b) for b in (lo, hi, best.x, grid[i])]
+    res, beta = min(cands)
+    return res, beta, fit(beta)[1]
+
+
+@pytest.mark.parametrize(("v2", "c", "beta", "wobble"), [
+    (1e-4, 1e-3, 0.5137, 0.0),  # off every grid point: the refinements find it
+    (2e-5, 4e-4, 0.9612, 0.0),  # on the geometric part of the grid
+    (1e-5, 6e-4, 0.37, 0.05),  # noisy: the least-squares optimum, not the truth
+    (0.0, 6e-4, 0.42, -0.004),  # a curve bending down: v^2 would be negative -> 0
+    (3e-5, 1e-7, 0.6, 0.02),  # nearly no noise
+])
+def test_fit_variogram_is_the_constrained_least_squares_optimum(v2, c, beta, wobble):
+    lags = np.arange(1.0, 25.0)
+    gamma = v2 * lags**2 + 2 * c * (1 - beta**lags)
+    gamma = gamma * (1 + wobble * np.sin(1.7 * lags))
+    if v2 == 0:
+        gamma = gamma + wobble * 2 * c * lags / lags[-1]
+    v2_f, c_f, beta_f, fitted = _fit_variogram(lags, gamma)
+    res_f = float(np.sum((fitted / gamma - 1) ** 2))
+    res_o, beta_o, (v2_o, c_o) = _nnls_fit(lags, gamma)
+    assert v2_f >= 0 and c_f >= 0
+    # As good as scipy's optimum, up to the grid's resolution in beta (~1e-5).
+    assert res_f <= res_o * (1 + 1e-4) + 1e-8
+    if wobble == 0:
+        assert beta_f == pytest.approx(beta, abs=2e-5)
+        assert v2_f == pytest.approx(v2, rel=1e-4) and c_f == pytest.approx(c, rel=1e-4)
+    elif c_o > 1e-6:
+        assert beta_f == pytest.approx(beta_o, abs=1e-3)
+        assert c_f == pytest.approx(c_o, rel=1e-2, abs=1e-12)
+        assert v2_f == pytest.approx(v2_o, rel=1e-2, abs=1e-12)
+    if v2 == 0:
+        assert v2_f == 0.0
+
+
+def _model_distances(lags, v2, c, beta, m, rng=None, spread=0.0):
+    gamma = v2 * lags**2 + 2 * c * (1 - beta**lags)
+    D = np.repeat(gamma[:, None], m, axis=1)
+    if rng is not None:
+        D = D * rng.lognormal(0.0, spread, size=D.shape)
+    return D
+
+
+def test_diagnosis_is_consistent_with_its_fit_and_the_laws():
+    # Every reported quantity follows from the fitted (v^2, c, beta) as documented, and
+    # the predictions are the laws' (optimal_window, predicted_ratio) at those values.
+    from grassmann_ssr.theory import diagnose_distances
+
+    lags = np.arange(1.0, 13.0)
+    n, r = 10, 2
+    D = _model_distances(lags, 4e-6, 3e-4, 0.55, 40)
+    d = diagnose_distances(D, metric="projection", coordinates=r * (n - r), n_boot=0)
+    assert d.metric == "projection" and d.identifiable and d.reason == "ok"
+    np.testing.assert_array_equal(d.lags, lags)
+    np.testing.assert_array_equal(d.variogram, D.mean(axis=1))
+    np.testing.assert_allclose(d.fitted, d.speed**2 * lags**2
+                               + 2 * d.error_variance * (1 - d.memory**lags), rtol=1e-13)
+    assert d.noise == pytest.approx(d.error_variance * (1 + d.memory) / (1 - d.memory),
+                                    rel=1e-14)
+    assert d.sigma == pytest.approx(math.sqrt(d.noise / (r * (n - r))), rel=1e-15)
+    for feed in ("raw", "corrected"):
+        k = d.best_window[feed]
+        assert k == optimal_window(d.sigma, d.speed, n, r, feed=feed, memory=d.memory)
+        assert d.ratio[feed] == pytest.approx(d.predicted_ratio(k, feed), rel=1e-13)
+        assert d.ratio[feed] == pytest.approx(
+            predicted_ratio(k, d.sigma, d.speed, n, r, feed=feed, memory=d.memory), rel=1e-12)
+    assert all(math.isnan(lo) and math.isnan(hi) for lo, hi in d.intervals.values())
+    assert set(d.intervals) == {"speed", "noise", "memory", "error_variance",
+                                "best_window/raw", "best_window/corrected", "ratio/raw",
+                                "ratio/corrected"}
+    # Pure noise (no motion): the longer the window the better; pure motion: k = 1.
+    d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=0)
+    assert d.speed == 0.0 and d.best_window == {"raw": math.inf, "corrected": math.inf}
+    assert d.ratio == {"raw": 0.0, "corrected": 0.0}
+    d = diagnose_distances(_model_distances(lags, 3e-5, 0.0, 0.0, 16), n_boot=0)
+    assert d.noise == 0.0 and d.best_window == {"raw": 1, "corrected": 1}
+    assert d.ratio == {"raw": 1.0, "corrected": 1.0}
+
+
+def test_diagnose_distances_bootstrap_is_percentiles_of_resampled_fits():
+    # The intervals are the 2.5 and 97.5 percentiles of the estimates on the moving-block
+    # resamples of the columns, with the default block max(max_lag, round(T^(1/3))):
+    # recomputed here from block_bootstrap_indices and fits without a bootstrap.
+    from grassmann_ssr.theory import block_bootstrap_indices, diagnose_distances
+
+    rng = np.random.default_rng(50)
+    lags = np.arange(1.0, 5.0)
+    m = 400  # T = 404, T^(1/3) = 7.4: the default block is 7 > max_lag = 4
+    D = _model_distances(lags, 2e-5, 3e-4, 0.5, m, rng, spread=0.3)
+    for block, got in ((7, diagnose_distances(D, n_boot=8, rng=7)),
+                       (4, diagnose_distances(D, n_boot=8, block=4, rng=7))):
+        reps = [diagnose_distances(D[:, idx], n_boot=0)
+                for idx in block_bootstrap_indices(m, block, 8, np.random.default_rng(7))]
+        for key, get in (("speed", lambda e: e.speed), ("noise", lambda e: e.noise),
+                         ("memory", lambda e: e.memory),
+                         ("error_variance", lambda e: e.error_variance),
+                         ("ratio/raw", lambda e: e.ratio["raw"]),
+                         ("best_window/corrected", lambda e: e.best_window["corrected"])):
+            vals = np.array([get(e) for e in reps], dtype=float)
+            want = (np.percentile(vals, 2.5), np.percentile(vals, 97.5))
+            assert got.intervals[key] == (pytest.approx(want[0], rel=1e-12),
+                                          pytest.approx(want[1], rel=1e-12)), (block, key)
+
+
+def test_diagnose_distances_reasons_name_the_cause():
+    from grassmann_ssr.theory import diagnose_distances
+
+    lags = np.arange(1.0, 9.0)
+    d = diagnose_distances(_model_distances(lags, 1e-6, 3e-4, 0.9, 16), n_boot=0)
+    assert not d.identifiable
+    assert d.reason == (f"the errors have not decorrelated within max_lag = 8 frames (memory "
+                        f"{d.memory:.3f}); record a longer stream or raise max_lag")
+    assert d.memory == pytest.approx(0.9, abs=1e-4)
+    # A short stream whose columns disagree in shape: the ratio's interval is wide.
+    rng = np.random.default_rng(51)
+    a, b = rng.lognormal(0, 3, 12), rng.lognormal(0, 3, 12)
+    D = (np.outer(lags**2, a) * 1e-5 + np.outer(2 * (1 - 0.2**lags), b) * 3e-4)
+    d = diagnose_distances(D, n_boot=15, block=4, rng=3)
+    lo, hi = d.intervals["ratio/raw"]
+    assert d.ratio["raw"] > 0 and not (lo > 0 and hi / lo <= 2.0)
+    assert d.reason == (f"the predicted ratio is not determined (95 % interval {lo:.3g} to "
+                        f"{hi:.3g}); record a longer stream")
+    assert not d.identifiable
+
+
+def test_diagnose_stream_options_and_messages():
+    U = mf.random_point(6, 2, size=40, rng=0)
+    d = diagnose(U, n_boot=0)
+    np.testing.assert_array_equal(d.lags, np.arange(1.0, 11.0))  # min(64, T // 4) = 10
+    assert d.metric == "projection" and d.sigma == pytest.approx(math.sqrt(d.noise / 8))
+    assert diagnose(2 * U, n_boot=0).metric == "frobenius"  # "auto": not bases
+    assert diagnose(np.swapaxes(U, 1, 2), n_boot=0).metric == "frobenius"  # (T, 2, 6)
+    assert diagnose(U, metric="frobenius", n_boot=0).metric == "frobenius"
+    assert diagnose(list(U), n_boot=0).variogram.tolist() == d.variogram.tolist()
+    for call, exc, want in [
+        (lambda: diagnose([]), ValueError, "states: expected a stream of states, got none"),
+        (lambda: diagnose(np.ones(40)), ValueError,
+         "states: expected shape (T, *state_shape) with non-empty states, got (40,)"),
+        (lambda: diagnose(np.ones((40, 0))), ValueError,
+         "states: expected shape (T, *state_shape) with non-empty states, got (40, 0)"),
+        (lambda: diagnose(2 * U, metric="projection"), ValueError,
+         "states: metric='projection' expects orthonormal bases (T, n, r), got shape "
+         "(40, 6, 2) that are not"),
+        (lambda: diagnose(U, max_lag=2.0), TypeError, "max_lag: expected an int, got float 2.0"),
+        (lambda: diagnose(U, n_boot=-1), ValueError, "n_boot: expected an int >= 0, got -1"),
+        (lambda: diagnose(U, block=0), ValueError, "block: expected an int >= 1, got 0"),
+        (lambda: diagnose(U, max_lag=3), ValueError,
+         "max_lag: expected at least 4 lags, got 3 (a stream of 40 states gives T // 4 = 10; "
+         "record at least 16)"),
+        (lambda: diagnose(U, max_lag=21), ValueError,
+         "states: expected at least 2 * max_lag = 42 states for lags up to 21, got 40"),
+        (lambda: diagnose(np.array([["a"] * 3] * 40)), TypeError,
+         "states: expected real numeric states, got dtype <U1"),
+    ]:
+        with pytest.raises(exc) as e:
+            call()
+        assert str(e.value) == want
+    assert diagnose(U, max_lag=20, n_boot=0).lags.size == 20  # T = 2 max_lag is enough
