@@ -14,6 +14,7 @@ The oracles here are independent of the code under test:
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 import warnings
@@ -1419,3 +1420,30 @@ def test_karcher_mean_messages_defaults_and_stacks():
                                                 r"1e-300\)$"):
         _, info = M.karcher_mean(Us, w, tol=1e-300, return_info=True)
     assert int(info.iterations) == 200 and not bool(info.converged)
+
+
+def test_basis_arguments_named_u_and_the_tangent_tolerance():
+    stack = np.stack([U52, V52])
+    for call in (lambda: M.exp(2.0 * U52, np.zeros((5, 2))), lambda: M.projector(2.0 * U52),
+                 lambda: M.random_tangent(2.0 * U52), lambda: M.project_tangent(2.0 * U52, U52)):
+        exc, msg = _message(call)
+        assert exc is ValueError and msg.startswith("U: expected orthonormal columns ("), msg
+    assert _message(lambda: M.exp(stack, np.zeros((2, 5, 3)))) == (
+        ValueError, "H: expected shape (..., 5, 2), got (2, 5, 3)")
+    # H is tangent when max |U^T H| <= sqrt(eps) max(1, max |H|): just inside passes, just
+    # outside fails, for |H| below and above 1.
+    rng = np.random.default_rng(33)
+    W = M.random_tangent(U52, rng=rng)
+    for size in (0.3, 1.5, 4.0):
+        T = size * W / np.abs(W).max()
+        for factor, ok in ((0.9, True), (1.1, False)):
+            H = T.copy()
+            for _ in range(3):  # the bound depends on max |H|, which the shift changes
+                bound = math.sqrt(EPS) * max(1.0, np.abs(H).max())
+                H = T + U52 @ np.full((2, 2), factor * bound)
+            exc = None if ok else ValueError
+            if ok:
+                assert M.exp(U52, H).shape == (5, 2)
+            else:
+                with pytest.raises(exc, match=r"^H: expected a tangent vector at U"):
+                    M.exp(U52, H)
