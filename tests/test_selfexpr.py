@@ -1072,3 +1072,39 @@ def test_streaming_output_dtypes():
                 y = reg.step(np.arange(1, 7).reshape(2, 3).astype(dtype))
             assert y.dtype == want, (type(reg).__name__, dtype)
         assert reg.step(np.ones((2, 3))).dtype == want  # the first state's dtype is kept
+
+
+def test_rejected_states_messages_and_fuse_alpha_keeps_no_alias():
+    nan = np.array([1.0, np.nan])
+    for reg in (SSR(window=2), FuseAlpha(0.5), Identity()):
+        assert _message(lambda reg=reg: reg.step(nan)) == (
+            ValueError, "state: expected finite entries, got NaN or Inf (step rejected)")
+    assert _message(lambda: SSR(window=2).step(np.full(3, 1e200))) == (
+        ValueError, "state: the squared norm overflows the floating-point range (step rejected)")
+    # feed="raw" keeps the raw state: a copy, so a caller reusing its buffer changes nothing.
+    a, b = np.array([4.0, 0.0]), np.array([0.0, 8.0])
+    f = FuseAlpha(0.25, feed="raw")
+    f.step(a)
+    a[...] = 1e6
+    np.testing.assert_array_equal(f.step(b), [3.0, 2.0])
+    # A square basis (n == r) is a basis: the retraction takes it.
+    rng = np.random.default_rng(45)
+    g = FuseAlpha(0.5, retraction="polar")
+    Q = haar_orthogonal(3, rng)
+    g.step(Q)
+    c, s = np.cos(0.3), np.sin(0.3)
+    y = g.step(Q @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
+    np.testing.assert_allclose(y.T @ y, np.eye(3), atol=1e-14)
+    # reset() releases the buffers: the inspection methods see an empty regularizer.
+    reg = SSR(window=3)
+    reg.step(np.ones(2))
+    reg.reset()
+    assert reg.gram().shape == (0, 0) and reg.window_states().shape == (0,)
+
+
+def test_moved_laws_warning_text():
+    with pytest.warns(DeprecationWarning) as rec:
+        __import__("grassmann_ssr.selfexpr", fromlist=["optimal_window"]).optimal_window  # noqa: B018
+    assert str(rec[0].message) == (
+        "grassmann_ssr.selfexpr.optimal_window moved to grassmann_ssr.theory.optimal_window; "
+        "the old import path is deprecated and will be removed in version 0.3")
