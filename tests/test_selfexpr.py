@@ -1108,3 +1108,18 @@ def test_moved_laws_warning_text():
     assert str(rec[0].message) == (
         "grassmann_ssr.selfexpr.optimal_window moved to grassmann_ssr.theory.optimal_window; "
         "the old import path is deprecated and will be removed in version 0.3")
+
+
+@pytest.mark.parametrize("granularity", ["state", "token"])
+def test_inspection_during_the_warm_up(granularity):
+    # Before the window fills, gram() and window_states() hold the m states seen so far.
+    rng = np.random.default_rng(46)
+    reg = SSR(window=5, granularity=granularity, feed="raw")
+    X = rng.standard_normal((2, 3, 4)) + 1.0
+    for x in X:
+        reg.step(x)
+    np.testing.assert_array_equal(reg.window_states(), X)
+    G = np.einsum("ind,jnd->nij", X, X) if granularity == "token" else np.einsum(
+        "ind,jnd->ij", X, X)
+    assert reg.gram().shape == G.shape
+    np.testing.assert_allclose(reg.gram(), G, rtol=1e-14)
