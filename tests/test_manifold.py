@@ -1447,3 +1447,22 @@ def test_basis_arguments_named_u_and_the_tangent_tolerance():
             else:
                 with pytest.raises(exc, match=r"^H: expected a tangent vector at U"):
                     M.exp(U52, H)
+
+
+def test_mean_proj_sign_convention_and_weights_with_more_leading_axes():
+    # The mean's basis has the entry of largest magnitude of each column positive (the SVD
+    # alone gives either sign), so equal inputs give equal outputs whatever the SVD does.
+    for seed in range(12):
+        Us = M.random_point(6, 2, size=3, rng=seed)
+        X = M.mean_proj(Us)
+        top = X[np.argmax(np.abs(X), axis=0), [0, 1]]
+        assert np.all(top > 0), seed
+        assert span_gap(X, M.mean_proj(-Us)) <= 1e-14
+        np.testing.assert_allclose(M.mean_proj(-Us), X, atol=1e-13)
+    # Weights may carry leading axes the points do not: one mean per weight set.
+    Us = M.random_point(6, 2, size=3, rng=40)
+    w = np.array([[1.0, 2.0, 3.0], [3.0, 1.0, 1.0]])
+    X = M.mean_proj(Us, w)
+    assert X.shape == (2, 6, 2)
+    for i in range(2):
+        np.testing.assert_allclose(X[i], M.mean_proj(Us, w[i]), atol=1e-14)
