@@ -951,3 +951,31 @@ def test_diagnose_stream_options_and_messages():
             call()
         assert str(e.value) == want
     assert diagnose(U, max_lag=20, n_boot=0).lags.size == 20  # T = 2 max_lag is enough
+
+
+def test_memory_from_step_response_edges_and_messages():
+    assert memory_from_step_response([1.0]) == 0.0  # one frame, already there
+    # Only the last value must have settled: L = 1 + 0.5 + 0.1 = 1.6, beta = L / (1 + L).
+    assert memory_from_step_response([0.0, 0.5, 0.9, 1.0]) == pytest.approx(1.6 / 2.6, rel=1e-15)
+    for bad, want in [
+        (np.ones((3, 3)), "response: expected a finite 1-D array, got shape (3, 3)"),
+        ([], "response: expected a finite 1-D array, got shape (0,)"),
+        ([0.0, 0.1, 0.5], "response: expected a step response that settles at 1 within the "
+                          "record, got 0.5 at its end (record more frames)"),
+        ([1.5, 1.5, 1.0], "response: expected a lagging response (sum of 1 - r_t >= 0), got -1"),
+    ]:
+        with pytest.raises(ValueError) as e:
+            memory_from_step_response(bad)
+        assert str(e.value) == want
+
+
+def test_diagnose_streams_of_vectors_and_the_first_odd_state():
+    # A stream of plain vectors (T, D) is a stream of states (Frobenius distance).
+    rng = np.random.default_rng(52)
+    X = np.cumsum(0.01 * rng.standard_normal((64, 3)), axis=0)
+    d = diagnose(X, n_boot=0)
+    assert d.metric == "frobenius" and d.lags.size == 16
+    with pytest.raises(ValueError) as e:
+        diagnose([np.zeros((6, 3))] + [np.eye(6)[:, :2]] * 40)
+    assert str(e.value) == ("states: expected states of one shape, got (6, 3) at index 0 and "
+                            "(6, 2) at index 1")
