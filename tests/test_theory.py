@@ -979,3 +979,22 @@ def test_diagnose_streams_of_vectors_and_the_first_odd_state():
         diagnose([np.zeros((6, 3))] + [np.eye(6)[:, :2]] * 40)
     assert str(e.value) == ("states: expected states of one shape, got (6, 3) at index 0 and "
                             "(6, 2) at index 1")
+
+
+def test_predicted_msd_messages_and_the_diagnostics_defaults():
+    for k, want in ((0, "k: expected window sizes >= 1, got 0"),
+                    ([1, 0.5], "k: expected window sizes >= 1, got [1, 0.5]"),
+                    (np.inf, "k: expected window sizes >= 1, got inf"),
+                    (np.nan, "k: expected window sizes >= 1, got nan")):
+        with pytest.raises(ValueError) as e:
+            predicted_msd(k, 0.01, 0.001, 6, 2)
+        assert str(e.value) == want
+    with pytest.raises(ValueError) as e:
+        predicted_msd(2, 0.01, 0.001, 6, 2, feed="x")
+    assert str(e.value) == "feed: expected one of 'corrected', 'raw', got 'x'"
+    # diagnose: at most 64 lags by default; the bootstrap's default seed is 0.
+    rng = np.random.default_rng(53)
+    X = np.cumsum(0.01 * rng.standard_normal((260, 2)), axis=0)
+    assert diagnose(X, n_boot=0).lags.size == 64  # T // 4 = 65
+    a, b = diagnose(X[:40], n_boot=4), diagnose(X[:40], n_boot=4, rng=0)
+    assert a.intervals == b.intervals
