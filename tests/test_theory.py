@@ -997,4 +997,6 @@ def test_predicted_msd_messages_and_the_diagnostics_defaults():
     X = np.cumsum(0.01 * rng.standard_normal((260, 2)), axis=0)
     assert diagnose(X, n_boot=0).lags.size == 64  # T // 4 = 65
     a, b = diagnose(X[:40], n_boot=4), diagnose(X[:40], n_boot=4, rng=0)
-    assert a.intervals == b.intervals
+    assert a.intervals.keys() == b.intervals.keys()
+    np.testing.assert_array_equal([a.intervals[k] for k in a.intervals],  # NaN == NaN here
+                                  [b.intervals[k] for k in a.intervals])
