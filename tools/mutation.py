@@ -90,12 +90,13 @@ def _summarise(work: Path) -> dict:
     from mutmut.__main__ import get_diff_for_mutant
     from mutmut.stats import status_by_exit_code as status
 
-    out: dict = {"files": {}, "survivors": []}
+    out: dict = {"files": {}, "survivors": [], "status_by_key": {}}
     for meta in sorted(Path("mutants").rglob("*.py.meta")):
         data = json.loads(meta.read_text(encoding="utf-8"))
         rel = str(meta.relative_to("mutants"))[: -len(".meta")]
         counts = Counter(status[c] for c in data["exit_code_by_key"].values())
         out["files"][rel] = dict(sorted(counts.items()))
+        out["status_by_key"][rel] = {k: status[c] for k, c in data["exit_code_by_key"].items()}
         for key, code in data["exit_code_by_key"].items():
             if status[code] in ("survived", "no tests", "suspicious"):
                 span = data["source_span_by_key"].get(key) or [0]
@@ -114,22 +115,31 @@ def _source_digests(target: str) -> dict[str, str]:
     return out
 
 
-def _merge_rerun(previous: dict, rerun: dict) -> dict:
-    """The full counts after rerunning only ``previous``'s survivors.
+#: Verdicts that a rerun of survivors runs again (a partial run also leaves "not checked").
+RERUN = ("survived", "no tests", "suspicious", "not checked")
 
-    Every mutant that ``previous`` did not list as a survivor keeps its verdict (the
-    source is the same and the tests were only added to); each survivor takes the
-    verdict of the rerun.
+
+def _rerun_keys(previous: dict) -> list[str]:
+    """The mutants of ``previous`` to run again: its survivors and those it did not check."""
+    return [k for by_key in previous["status_by_key"].values()
+            for k, st in by_key.items() if st in RERUN]
+
+
+def _merge_rerun(previous: dict, rerun: dict) -> dict:
+    """The counts after running again only the survivors (and unchecked mutants) of ``previous``.
+
+    Every other mutant keeps its verdict: the source is the same and the tests were only
+    added to, so a mutant a test killed is still killed. Each rerun mutant takes the verdict
+    of the rerun (still "not checked" if the rerun did not reach it).
     """
-    status = {(s["file"], s["key"]): s for s in rerun["survivors"]}
-    files = {f: Counter(c) for f, c in previous["files"].items()}
-    for s in previous["survivors"]:
-        files[s["file"]][s["status"]] -= 1
-        files[s["file"]]["survived" if (s["file"], s["key"]) in status else "killed"] += 1
+    files, by_key = {}, {}
+    for f, old in previous["status_by_key"].items():
+        new = rerun["status_by_key"].get(f, {})
+        by_key[f] = {k: (new.get(k, "not checked") if st in RERUN else st)
+                     for k, st in old.items()}
+        files[f] = dict(sorted(Counter(by_key[f].values()).items()))
     out = dict(rerun)
-    out["files"] = {f: dict(sorted((k, v) for k, v in c.items() if v)) for f, c in files.items()}
-    out["survivors"] = [status[(s["file"], s["key"])] for s in previous["survivors"]
-                        if (s["file"], s["key"]) in status]
+    out["files"], out["status_by_key"] = files, by_key
     return out
 
 
@@ -150,7 +160,7 @@ def run(target: str, work: Path, max_children: int | None,
     if max_children:
         cmd += ["--max-children", str(max_children)]
     if previous is not None:
-        names = [s["key"] for s in previous["survivors"]]
+        names = _rerun_keys(previous)
         if not names:
             raise SystemExit(f"{target}: the previous run left no survivors to rerun")
         cmd += names
@@ -165,8 +175,8 @@ def run(target: str, work: Path, max_children: int | None,
                **json.loads(res.stdout)}
     if previous is not None:
         summary = _merge_rerun(previous, summary)
-        summary["rerun_of_survivors"] = {"previous_wall_s": previous["wall_s"],
-                                         "rerun": len(previous["survivors"])}
+        summary["rerun_of_survivors"] = {"previous_wall_s": previous.get("wall_s"),
+                                         "rerun": len(_rerun_keys(previous))}
     (work / "summary.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
     lines = [f"# {target}: surviving mutants", ""]
     for s in summary["survivors"]:
@@ -188,9 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-children", type=int, default=None,
                    help="parallel mutant workers (mutmut's default: the CPU count)")
     p.add_argument("--rerun-survivors", type=Path, default=None, metavar="SUMMARY",
-                   help="run only the survivors listed in SUMMARY (the summary.json of an "
-                        "earlier full run of the same, unchanged source; tests only added) "
-                        "and merge its counts; one target")
+                   help="run only the survivors (and unchecked mutants) of SUMMARY (the "
+                        "summary.json of an earlier run of the same, unchanged source; tests "
+                        "only added since) and merge the counts; one target")
     p.add_argument("--deselect", action="append", default=[], metavar="NODEID",
                    help="leave out the tests with this pytest node-id prefix (repeatable): "
                         "the score is then a lower bound of the score with every test")
