@@ -154,16 +154,15 @@ def run(target: str, work: Path, max_children: int | None,
     if previous is not None and previous.get("source_sha256") != digests:
         raise SystemExit(f"{target}: the mutated source changed since the previous run; "
                          "a rerun of its survivors would not be a score (run it in full)")
+    names = _rerun_keys(previous) if previous is not None else []
+    if previous is not None and not names:
+        raise SystemExit(f"{target}: the previous run left no survivors to rerun")
     _scratch(target, work, deselect)
     env = {**os.environ, "HYPOTHESIS_PROFILE": os.environ.get("HYPOTHESIS_PROFILE", "ci")}
     cmd = [sys.executable, "-m", "mutmut", "run"]
     if max_children:
         cmd += ["--max-children", str(max_children)]
-    if previous is not None:
-        names = _rerun_keys(previous)
-        if not names:
-            raise SystemExit(f"{target}: the previous run left no survivors to rerun")
-        cmd += names
+    cmd += names
     t0 = time.perf_counter()
     with open(work / "mutmut.log", "w", encoding="utf-8") as log:
         proc = subprocess.run(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT)
