@@ -880,9 +880,9 @@ def test_diagnose_distances_bootstrap_is_percentiles_of_resampled_fits():
 
     rng = np.random.default_rng(50)
     lags = np.arange(1.0, 5.0)
-    m = 400  # T = 404, T^(1/3) = 7.4: the default block is 7 > max_lag = 4
+    m = 420  # T = 424, T^(1/3) = 7.51: the default block is 8 > max_lag = 4
     D = _model_distances(lags, 2e-5, 3e-4, 0.5, m, rng, spread=0.3)
-    for block, got in ((7, diagnose_distances(D, n_boot=8, rng=7)),
+    for block, got in ((8, diagnose_distances(D, n_boot=8, rng=7)),
                        (4, diagnose_distances(D, n_boot=8, block=4, rng=7))):
         reps = [diagnose_distances(D[:, idx], n_boot=0)
                 for idx in block_bootstrap_indices(m, block, 8, np.random.default_rng(7))]
@@ -1000,3 +1000,28 @@ def test_predicted_msd_messages_and_the_diagnostics_defaults():
     assert a.intervals.keys() == b.intervals.keys()
     np.testing.assert_array_equal([a.intervals[k] for k in a.intervals],  # NaN == NaN here
                                   [b.intervals[k] for k in a.intervals])
+
+
+def test_diagnose_distances_checks_its_own_options():
+    from grassmann_ssr.theory import diagnose_distances
+
+    lags = np.arange(1.0, 9.0)
+    D = _model_distances(lags, 1e-5, 3e-4, 0.4, 16)
+    for kwargs, exc, want in [
+        ({"n_boot": -1}, ValueError, "n_boot: expected an int >= 0, got -1"),
+        ({"n_boot": 2, "block": 0}, ValueError, "block: expected an int >= 1, got 0"),
+        ({"coordinates": 0}, ValueError, "coordinates: expected an int >= 1, got 0"),
+    ]:
+        with pytest.raises(exc) as e:
+            diagnose_distances(D, **kwargs)
+        assert str(e.value) == want
+    d = diagnose_distances(D, coordinates=1, n_boot=0)
+    assert d.sigma == pytest.approx(math.sqrt(d.noise), rel=1e-15)
+    # A zero distance (two equal states) is a distance like any other.
+    Z = D.copy()
+    Z[:, 3] = 0.0
+    assert diagnose_distances(Z, n_boot=0).variogram == pytest.approx(D.mean(axis=1) * 15 / 16)
+    # Pure noise: the ratio is 0 (the longer the window the better), which no interval
+    # can make undetermined.
+    d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=3)
+    assert d.ratio["raw"] == 0.0 and d.identifiable and d.reason == "ok"
