@@ -1025,3 +1025,27 @@ def test_diagnose_distances_checks_its_own_options():
     # can make undetermined.
     d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=3)
     assert d.ratio["raw"] == 0.0 and d.identifiable and d.reason == "ok"
+
+
+def test_law_messages_and_scalar_returns_with_memory():
+    for call, want in [
+        (lambda: predicted_msd(2.5, 0.01, 0.001, 6, 2, memory=0.5),
+         "k: expected integer windows with memory > 0, got 2.5"),
+        (lambda: predicted_msd(2, 0.01, 0.001, 6, 2, loop="x"),
+         "loop: expected one of 'cascade', 'feedback', got 'x'"),
+        (lambda: optimal_window(0.0, 0.001, 6, 2), "sigma: expected a finite number > 0, got 0.0"),
+        (lambda: optimal_window(0.01, 0.001, 6, 2, feed="x"),
+         "feed: expected one of 'corrected', 'raw', got 'x'"),
+        (lambda: optimal_window(0.01, 0.001, 6, 2, loop="x"),
+         "loop: expected one of 'cascade', 'feedback', got 'x'"),
+        (lambda: optimal_window(0.01, 0.001, 6, 2, memory=0.5, max_window=0),
+         "max_window: expected an int >= 1, got 0"),
+    ]:
+        with pytest.raises(ValueError) as e:
+            call()
+        assert str(e.value) == want
+    one = predicted_msd(3, 0.01, 0.001, 6, 2, memory=0.5)
+    assert type(one) is float
+    K = np.array([[1, 2], [3, 4]])
+    grid = predicted_msd(K, 0.01, 0.001, 6, 2, memory=0.5)
+    assert grid.shape == (2, 2) and grid[1, 0] == one
