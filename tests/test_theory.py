@@ -1049,3 +1049,23 @@ def test_law_messages_and_scalar_returns_with_memory():
     K = np.array([[1, 2], [3, 4]])
     grid = predicted_msd(K, 0.01, 0.001, 6, 2, memory=0.5)
     assert grid.shape == (2, 2) and grid[1, 0] == one
+
+
+def test_remaining_messages_and_warning_free_intervals():
+    import warnings
+
+    from grassmann_ssr.theory import diagnose_distances
+
+    with pytest.raises(ValueError) as e:
+        optimal_window(0.01, 0.001, 16, 2, memory=0.5, integer=False)
+    assert str(e.value) == ("integer: expected True with memory > 0 (the filter of a model with "
+                            "memory is defined for integer windows only), got False")
+    assert type(predicted_msd(3, 0.01, 0.001, 6, 2)) is float
+    lags = np.arange(1.0, 9.0)
+    D = _model_distances(lags, 1e-5, 3e-4, 0.4, 16)
+    assert diagnose_distances(D, n_boot=2, block=1).intervals["speed"][0] > 0  # blocks of 1
+    # Pure noise: every replicate's best window is inf; the intervals come without a warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=3)
+    assert d.best_window["raw"] == math.inf
