@@ -1466,3 +1466,64 @@ def test_mean_proj_sign_convention_and_weights_with_more_leading_axes():
     assert X.shape == (2, 6, 2)
     for i in range(2):
         np.testing.assert_allclose(X[i], M.mean_proj(Us, w[i]), atol=1e-14)
+
+
+def test_more_messages_and_the_counts_in_warnings():
+    stack = np.stack([U52, V52])
+    for call, want in [
+        (lambda: M.dist(U52, V52, metric="nope"),
+         "metric: expected one of 'geodesic', 'projection', 'projection_2', 'chordal', "
+         "'chordal_2', 'fubini_study', 'binet_cauchy', got 'nope'"),
+        (lambda: M.dist_proj(U52, np.ones(3), check=False),
+         "U2: expected shape (..., n, r) with n >= r >= 1, got (3,)"),
+        (lambda: M.mean_proj(np.ones(5), check=False),
+         "Us: expected shape (..., n, r) with n >= r >= 1, got (5,)"),
+        (lambda: M.projection_kernel(stack, U52), "Vs: expected a stack of shape (..., l, n, r), "
+                                                  "got (5, 2)"),
+        (lambda: M.projection_kernel(stack, U62[None]),
+         "Us, Vs: expected the same ambient dimension n, got 5 and 6 (shapes (5, 2) and (6, 2))"),
+        (lambda: M.mean_proj(np.stack([stack] * 2), np.ones((3, 2))),
+         "Us, weights: expected leading axes that broadcast, got (2, 2, 5, 2) and (3, 2)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    for call, name in ((lambda: M.projection_kernel(2 * stack), "Us"),
+                       (lambda: M.projection_kernel(stack, 2 * stack), "Vs")):
+        exc, msg = _message(call)
+        assert exc is ValueError and msg.startswith(f"{name}: expected orthonormal columns ("), msg
+    # The warnings count the sets they concern: 2 tied sets of 3, 1 unconverged set of 2.
+    e = np.eye(3)
+    tied = np.stack([e[:, [0]], e[:, [1]]])
+    clear = np.stack([e[:, [0]], e[:, [0]]])
+    with pytest.warns(NonUniqueMeanWarning, match=r"^mean_proj: the mean is not unique for 2 "
+                                                  r"set\(s\)"):
+        M.mean_proj(np.stack([tied, clear, tied]))
+    Us, _ = _spread_set(seed=14, k=3)
+    pair = np.stack([np.stack([Us[0]] * 3), Us])
+    with pytest.warns(ConvergenceWarning, match=r"^karcher_mean: 1 set\(s\) did not converge"):
+        M.karcher_mean(pair, max_iter=1)
+
+
+def test_one_point_sets_in_a_stack_and_the_karcher_tolerance_bound():
+    # A stack of sets of one line: k r = 1 < r + 1 columns, the missing eigenvalue is 0.
+    e = np.eye(3)
+    _, info = M.mean_proj(np.stack([e[:, [0]][None], e[:, [1]][None]]), return_info=True)
+    assert info.eigenvalues.shape == (2, 2)
+    assert_allclose(info.eigenvalues, [[1.0, 0.0], [1.0, 0.0]], rtol=1e-14)
+    # Converged means ||grad|| <= tol: a tolerance equal to the start's gradient norm stops
+    # at once.
+    Us, w = _spread_set(seed=15, k=3)
+    X0 = M.exp(Us[0], 0.1 * M.random_tangent(Us[0], rng=1))
+    _, info = M.karcher_mean(Us, w, init=X0, tol=1.0, return_info=True)
+    g0 = float(info.grad_norm)
+    assert int(info.iterations) == 0 and g0 > 0
+    _, info = M.karcher_mean(Us, w, init=X0, tol=g0, return_info=True)
+    assert int(info.iterations) == 0 and bool(info.converged)
+
+
+def test_products_of_cosines_for_tiny_angles():
+    # fubini_study = arccos(prod cos theta) and binet_cauchy = sqrt(1 - prod cos^2) for one
+    # angle are theta and sin theta: exact for tiny angles only through log1p(-sin^2).
+    for theta in (1e-12, 1e-9, 3e-5):
+        U1, U2 = pair_with_angles(np.array([theta]), 4, np.random.default_rng(0), rotate=False)
+        assert float(M.dist(U1, U2, "fubini_study")) == pytest.approx(theta, rel=1e-12)
+        assert float(M.dist(U1, U2, "binet_cauchy")) == pytest.approx(math.sin(theta), rel=1e-12)
