@@ -1123,3 +1123,58 @@ def test_inspection_during_the_warm_up(granularity):
         "ind,jnd->ij", X, X)
     assert reg.gram().shape == G.shape
     np.testing.assert_allclose(reg.gram(), G, rtol=1e-14)
+
+
+def test_gaps_of_the_partial_run():
+    rng = np.random.default_rng(47)
+    S, _ = _near_bases(rng, 3, 5, 2)
+    assert _message(lambda: combine_window(S, [[-0.25, 0.5, 0.75]], combine="projector")) == (
+        ValueError, "weights: combine='projector' needs non-negative weights (a weighted "
+                    "extrinsic mean), got min -0.25; use a non-negative affinity such as "
+                    "'projection', 'softmax' or 'dot' on positively correlated states")
+    zero_row = "weights: combine='projector' needs a positive weight in every row, got a row " \
+               "of zeros"
+    assert _message(lambda: combine_window(S, [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]],
+                                           combine="projector")) == (ValueError, zero_row)
+    assert _message(lambda: FuseAlpha(0.5, feed="x")) == (
+        ValueError, "feed: expected one of 'corrected', 'raw', got 'x'")
+    assert _message(lambda: FuseAlpha(0.5, retraction="svd")) == (
+        ValueError, "retraction: expected one of None, 'polar', 'qr', got 'svd'")
+    # Rank-one bases: the polar rank test and its message on a single column.
+    u = S[0][:, :1]
+    assert _message(lambda: combine_window(np.stack([u, -u]), [[0.5, 0.5]], retraction="polar")
+                    ) == (ValueError, "retraction='polar': the combination is rank deficient "
+                                      "(smallest singular value 0)")
+    e = np.eye(3)[:, :2]
+    f = e * [1.0, -1.0]  # span(e1, e2) again; the mean of e and f is [e1, 0]
+    assert _message(lambda: combine_window(np.stack([e, f]), [[0.5, 0.5]], retraction="polar")
+                    ) == (ValueError, "retraction='polar': the combination is rank deficient "
+                                      "(smallest singular value 0)")
+    # A square basis and a non-finite basis with a streaming retraction.
+    Q = haar_orthogonal(3, rng)
+    np.testing.assert_allclose(SSR(retraction="polar").step(Q), Q, atol=1e-14)
+    assert _message(lambda: SSR(retraction="qr").step(np.full((3, 2), np.nan))) == (
+        ValueError, "state: expected finite entries, got NaN or Inf (step rejected)")
+
+
+def test_a_rejected_overflowing_step_with_distinct_slots(monkeypatch):
+    # Mixed-sign weights over distinct buffered states: the rejected step restores exactly
+    # the one slot it overwrote, silently (no floating-point warning), with its message.
+    import warnings
+
+    x = np.full((3, 4), 1e10)
+    reg, twin = SSR(window=3), SSR(window=3)
+    for r in (reg, twin):
+        r.step(-0.5 * x)
+        r.step(0.3 * x)
+    snap = _snapshot(reg)
+    monkeypatch.setattr(reg, "_linear", lambda c_phys, m: np.full((3, 4), np.inf))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _message(lambda: reg.step(x)) == (
+            ValueError, "state: the correction overflows the floating-point range (step "
+                        "rejected)")
+    monkeypatch.undo()
+    _assert_unchanged(reg, snap)
+    np.testing.assert_array_equal(reg.step(x), twin.step(x))
+    assert twin.last_weights.min() < 0 < twin.last_weights.max()
