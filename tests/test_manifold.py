@@ -1527,3 +1527,36 @@ def test_products_of_cosines_for_tiny_angles():
         U1, U2 = pair_with_angles(np.array([theta]), 4, np.random.default_rng(0), rotate=False)
         assert float(M.dist(U1, U2, "fubini_study")) == pytest.approx(theta, rel=1e-12)
         assert float(M.dist(U1, U2, "binet_cauchy")) == pytest.approx(math.sin(theta), rel=1e-12)
+
+
+def test_stacks_of_unequal_ranks_defaults_and_integer_bases():
+    # Stacks: the rank message names r of each, and principal angles of p < q columns are
+    # those of each pair.
+    A = M.random_point(5, 1, size=2, rng=50)
+    B = M.random_point(5, 2, size=2, rng=51)
+    assert _message(lambda: M.dist(B, A)) == (ValueError,
+                                              "U1, U2: expected equal ranks r, got 2 and 1")
+    for U1, U2 in ((A, B), (B, A)):
+        got = M.principal_angles(U1, U2)
+        assert got.shape == (2, 1)
+        for i in range(2):
+            assert_allclose(got[i], M.principal_angles(U1[i], U2[i]), atol=1e-15)
+    exc, msg = _message(lambda: M.check_basis(2 * np.eye(3)[:, :2]))
+    assert msg.startswith("U: expected orthonormal columns (")  # the default name
+    np.testing.assert_array_equal(M.check_basis(np.eye(3, dtype=np.int64)[:, :2]),
+                                  np.eye(3)[:, :2])  # integer bases are bases
+    # Overflowing squares in a stack: the error, not a floating-point warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        exc, msg = _message(lambda: M.check_basis(1e200 * np.stack([U52, V52])))
+    assert exc is ValueError and msg.endswith("got entries whose squares overflow")
+    # tie_rtol reaches the eigen-gap test: a gap of ~4e-12 is a tie by default, not at 0.
+    e = np.eye(3)
+    lines = np.stack([e[:, [0]], e[:, [1]]])
+    w = [0.5 + 1e-12, 0.5 - 1e-12]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, info = M.mean_proj(lines, w, tie_rtol=0.0, return_info=True)
+    assert bool(info.unique)
+    with pytest.warns(NonUniqueMeanWarning):
+        M.mean_proj(lines, w)
