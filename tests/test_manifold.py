@@ -1560,3 +1560,18 @@ def test_stacks_of_unequal_ranks_defaults_and_integer_bases():
     assert bool(info.unique)
     with pytest.warns(NonUniqueMeanWarning):
         M.mean_proj(lines, w)
+
+
+def test_check_basis_short_columns_empty_stacks_and_the_loop_tolerance():
+    # Columns shorter than 1 deviate below the identity: rejected like longer ones.
+    exc, msg = _message(lambda: M.check_basis(0.5 * np.eye(3)[:, :2]))
+    assert exc is ValueError and msg.startswith("U: expected orthonormal columns (") and \
+        "got 0.75;" in msg
+    assert M.check_basis(np.empty((0, 5, 2))).shape == (0, 5, 2)  # an empty stack is valid
+    # Converged inside the loop means ||grad|| <= tol too: the norm reached after two
+    # iterations, taken as tol, stops there.
+    Us, w = _spread_set(seed=16, k=3)
+    with pytest.warns(ConvergenceWarning):
+        _, info = M.karcher_mean(Us, w, tol=1e-300, max_iter=2, return_info=True)
+    _, info = M.karcher_mean(Us, w, tol=float(info.grad_norm), return_info=True)
+    assert int(info.iterations) == 2 and bool(info.converged)
