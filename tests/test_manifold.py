@@ -14,6 +14,7 @@ The oracles here are independent of the code under test:
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 import warnings
@@ -1271,3 +1272,306 @@ def test_karcher_mean_checks_max_iter_and_tol(kwargs, exc, pattern):
     with pytest.raises(exc, match=pattern):
         M.karcher_mean(STACK2, **kwargs)
     assert M.karcher_mean(STACK2, max_iter=np.int64(3), tol=1).shape == STACK2.shape[1:]
+
+
+# ------------------------------------------------------- every message names its argument
+# The names in the messages are the parameters' own (the contract: "name: expected ...,
+# got ..."), whole, for every public function and argument: a caller reads which input
+# was wrong from the first word. Short strings, compared whole.
+def _message(call) -> tuple[type, str]:
+    try:
+        call()
+    except (TypeError, ValueError) as e:
+        return type(e), str(e)
+    raise AssertionError("no exception raised")
+
+
+SAME_N = "U1, U2: expected the same ambient dimension n, got 5 and 6 (shapes (5, 2) and (6, 2))"
+SAME_R = "U1, U2: expected equal ranks r, got 2 and 1"
+STACKS = ("U1, U2: expected leading (stack) axes that broadcast, got shapes (2, 5, 2) and "
+          "(3, 5, 2)")
+TWO_BASES = {
+    "principal_angles": M.principal_angles,
+    "dist_proj": M.dist_proj,
+    "dist": M.dist,
+    "dist_geodesic": M.dist_geodesic,
+    "log": M.log,
+    "geodesic": lambda U1, U2: M.geodesic(U1, U2, 0.5),
+}
+
+
+@pytest.mark.parametrize("fn", sorted(TWO_BASES))
+def test_two_basis_functions_name_each_argument(fn):
+    f = TWO_BASES[fn]
+    for bad, name in ((lambda: f(2.0 * U52, V52), "U1"), (lambda: f(U52, 2.0 * V52), "U2")):
+        exc, msg = _message(bad)
+        assert exc is ValueError and msg.startswith(f"{name}: expected orthonormal columns ("), msg
+    assert _message(lambda: f(U52, U62)) == (ValueError, SAME_N)
+    assert _message(lambda: f(STACK2, np.stack([U52] * 3))) == (ValueError, STACKS)
+    if fn not in ("principal_angles", "dist_proj"):  # these two take unequal ranks
+        assert _message(lambda: f(U52, V52[:, :1])) == (ValueError, SAME_R)
+
+
+def test_one_basis_functions_name_each_argument():
+    stack = np.stack([U52, V52])
+    for call, want in [
+        (lambda: M.projector(np.ones(5)), "U: expected shape (..., n, r) with n >= r >= 1, "
+                                          "got (5,)"),
+        (lambda: M.align(np.ones(5), U52), "X: expected shape (..., n, r) with n >= r >= 1, "
+                                           "got (5,)"),
+        (lambda: M.project_tangent(U52, np.ones(5)),
+         "Z: expected shape (..., n, r) with n >= r >= 1, got (5,)"),
+        # A stack: the message gives the trailing (n, r) of U, not its leading axes.
+        (lambda: M.project_tangent(stack, np.zeros((2, 5, 3))),
+         "Z: expected shape (..., 5, 2), got (2, 5, 3)"),
+        (lambda: M.project_tangent(stack, np.zeros((3, 5, 2))),
+         "U, Z: expected leading (stack) axes that broadcast, got shapes (2, 5, 2) and "
+         "(3, 5, 2)"),
+        (lambda: M.random_tangent(np.ones(5)),
+         "U: expected shape (..., n, r) with n >= r >= 1, got (5,)"),
+        (lambda: M.random_tangent(U52, scale=-1.0), "scale: expected a finite number >= 0, "
+                                                    "got -1.0"),
+        (lambda: M.geodesic(U52, V52, [0.0, np.inf]), "t: expected finite values, got NaN or Inf"),
+        (lambda: M.orthonormalize(np.ones((2, 4, 3))),
+         "A: expected full column rank 3, got numerically rank-deficient columns"),
+        (lambda: M.exp(U52, np.zeros((2, 5, 2, 1))),
+         "H: expected shape (..., 5, 2), got (2, 5, 2, 1)"),
+        (lambda: M.exp(stack, np.zeros((3, 5, 2))),
+         "U, H: expected leading (stack) axes that broadcast, got shapes (2, 5, 2) and "
+         "(3, 5, 2)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    exc, msg = _message(lambda: M.exp(U52, U52))
+    assert exc is ValueError and msg.startswith("H: expected a tangent vector at U (U^T H = 0), "
+                                                "got max |U^T H| = ")
+    assert msg.endswith("; use project_tangent first")
+
+
+def test_random_tangent_default_scale_is_one():
+    # scale=1: the coordinates of H in an orthonormal frame of the tangent space are
+    # standard normal, E ||H||_F^2 = r (n - r).
+    np.testing.assert_array_equal(M.random_tangent(U52, rng=3),
+                                  M.random_tangent(U52, rng=3, scale=1.0))
+    H = M.random_tangent(np.broadcast_to(U52, (4000, 5, 2)), rng=4)
+    assert np.mean(np.sum(H**2, axis=(-2, -1))) == pytest.approx(6.0, rel=0.05)
+
+
+def test_project_tangent_is_orthogonal_to_rounding_for_nearly_vertical_z():
+    # Z = U A + 1e-8 W: one projection leaves a component along U of O(eps ||Z||), 1e-8
+    # of the result; the second pass removes it (U^T H of O(eps ||H||)).
+    rng = np.random.default_rng(31)
+    U = haar_point(9, 3, rng)
+    W = M.random_tangent(U, rng=rng)
+    Z = U @ rng.standard_normal((3, 3)) + 1e-8 * W
+    H = M.project_tangent(U, Z)
+    assert np.linalg.norm(U.T @ H) <= 1e-14 * np.linalg.norm(H)
+    assert_allclose(H, 1e-8 * W, rtol=1e-6, atol=0)
+
+
+def test_orthonormalize_rank_test_is_relative_to_each_matrix():
+    # The rank test compares each pivot with n eps times the largest pivot OF ITS OWN
+    # matrix: a full-rank matrix passes at any scale, also in a stack beside a larger one.
+    rng = np.random.default_rng(32)
+    A = rng.standard_normal((2, 6, 3))
+    Q = M.orthonormalize(A)
+    for scale in (1e-30, 1e30):
+        assert_allclose(M.orthonormalize(scale * A), Q, atol=1e-14)
+    assert_allclose(M.orthonormalize(np.stack([A[0], 1e-20 * A[1]])), Q, atol=1e-14)
+    # The bound itself: a pivot of exactly n eps times the largest is rank deficient; the
+    # next double above it is not. (Householder QR of these columns is exact: R = A.)
+    for n in (3, 5):
+        t = n * EPS
+        B = np.zeros((n, 2))
+        B[0, 0], B[1, 1] = 1.0, t
+        with pytest.raises(ValueError, match=r"^A: expected full column rank 2"):
+            M.orthonormalize(B)
+        B[1, 1] = np.nextafter(t, 1.0)
+        assert_allclose(M.orthonormalize(B), np.eye(n)[:, :2], atol=0)
+
+
+def test_karcher_mean_messages_defaults_and_stacks():
+    Us, w = _spread_set(seed=13, k=3)
+    for call, want in [
+        (lambda: M.karcher_mean(Us[0]), "Us: expected a stack of shape (..., k, n, r), got "
+                                        "(6, 2)"),
+        (lambda: M.mean_proj(Us[0]), "Us: expected a stack of shape (..., k, n, r), got (6, 2)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    for call, name in ((lambda: M.karcher_mean(2 * Us), "Us"),
+                       (lambda: M.karcher_mean(Us, init=2 * Us[0]), "init")):
+        exc, msg = _message(call)
+        assert exc is ValueError and msg.startswith(f"{name}: expected orthonormal columns ("), msg
+    # The default start is the extrinsic mean of the same weighted set: the same iterates.
+    X, info = M.karcher_mean(Us, w, return_info=True)
+    wn = w / w.sum(axis=-1, keepdims=True)  # the weights as karcher_mean normalises them
+    X0, info0 = M.karcher_mean(Us, w, init=M.mean_proj(Us, wn), return_info=True)
+    np.testing.assert_array_equal(X, X0)
+    assert int(info.iterations) == int(info0.iterations) and info.iterations.dtype == np.int64
+    # A stack: a set of equal points converges at its start (0 iterations) while its
+    # neighbour iterates; each problem has its own count and gradient norm.
+    same = np.stack([Us[0]] * 3)
+    Xs, infos = M.karcher_mean(np.stack([same, Us]), np.stack([w, w]), return_info=True)
+    assert infos.iterations.tolist() == [0, int(info.iterations)]
+    assert float(infos.grad_norm[0]) <= 1e-15 and bool(np.all(infos.converged))
+    np.testing.assert_array_equal(Xs[1], X)
+    # The default cap is 200 iterations (a tolerance no iteration reaches).
+    with pytest.warns(ConvergenceWarning, match=r"^karcher_mean: 1 set\(s\) did not converge "
+                                                r"in 200 iterations \(gradient norm .* > tol "
+                                                r"1e-300\)$"):
+        _, info = M.karcher_mean(Us, w, tol=1e-300, return_info=True)
+    assert int(info.iterations) == 200 and not bool(info.converged)
+
+
+def test_basis_arguments_named_u_and_the_tangent_tolerance():
+    stack = np.stack([U52, V52])
+    for call in (lambda: M.exp(2.0 * U52, np.zeros((5, 2))), lambda: M.projector(2.0 * U52),
+                 lambda: M.random_tangent(2.0 * U52), lambda: M.project_tangent(2.0 * U52, U52)):
+        exc, msg = _message(call)
+        assert exc is ValueError and msg.startswith("U: expected orthonormal columns ("), msg
+    assert _message(lambda: M.exp(stack, np.zeros((2, 5, 3)))) == (
+        ValueError, "H: expected shape (..., 5, 2), got (2, 5, 3)")
+    # H is tangent when max |U^T H| <= sqrt(eps) max(1, max |H|): just inside passes, just
+    # outside fails, for |H| below and above 1.
+    rng = np.random.default_rng(33)
+    W = M.random_tangent(U52, rng=rng)
+    for size in (0.3, 1.5, 4.0):
+        T = size * W / np.abs(W).max()
+        for factor, ok in ((0.9, True), (1.1, False)):
+            H = T.copy()
+            for _ in range(3):  # the bound depends on max |H|, which the shift changes
+                bound = math.sqrt(EPS) * max(1.0, np.abs(H).max())
+                H = T + U52 @ np.full((2, 2), factor * bound)
+            exc = None if ok else ValueError
+            if ok:
+                assert M.exp(U52, H).shape == (5, 2)
+            else:
+                with pytest.raises(exc, match=r"^H: expected a tangent vector at U"):
+                    M.exp(U52, H)
+
+
+def test_mean_proj_sign_convention_and_weights_with_more_leading_axes():
+    # The mean's basis has the entry of largest magnitude of each column positive (the SVD
+    # alone gives either sign), so equal inputs give equal outputs whatever the SVD does.
+    for seed in range(12):
+        Us = M.random_point(6, 2, size=3, rng=seed)
+        X = M.mean_proj(Us)
+        top = X[np.argmax(np.abs(X), axis=0), [0, 1]]
+        assert np.all(top > 0), seed
+        assert span_gap(X, M.mean_proj(-Us)) <= 1e-14
+        np.testing.assert_allclose(M.mean_proj(-Us), X, atol=1e-13)
+    # Weights may carry leading axes the points do not: one mean per weight set.
+    Us = M.random_point(6, 2, size=3, rng=40)
+    w = np.array([[1.0, 2.0, 3.0], [3.0, 1.0, 1.0]])
+    X = M.mean_proj(Us, w)
+    assert X.shape == (2, 6, 2)
+    for i in range(2):
+        np.testing.assert_allclose(X[i], M.mean_proj(Us, w[i]), atol=1e-14)
+
+
+def test_more_messages_and_the_counts_in_warnings():
+    stack = np.stack([U52, V52])
+    for call, want in [
+        (lambda: M.dist(U52, V52, metric="nope"),
+         "metric: expected one of 'geodesic', 'projection', 'projection_2', 'chordal', "
+         "'chordal_2', 'fubini_study', 'binet_cauchy', got 'nope'"),
+        (lambda: M.dist_proj(U52, np.ones(3), check=False),
+         "U2: expected shape (..., n, r) with n >= r >= 1, got (3,)"),
+        (lambda: M.mean_proj(np.ones(5), check=False),
+         "Us: expected shape (..., n, r) with n >= r >= 1, got (5,)"),
+        (lambda: M.projection_kernel(stack, U52), "Vs: expected a stack of shape (..., l, n, r), "
+                                                  "got (5, 2)"),
+        (lambda: M.projection_kernel(stack, U62[None]),
+         "Us, Vs: expected the same ambient dimension n, got 5 and 6 (shapes (5, 2) and (6, 2))"),
+        (lambda: M.mean_proj(np.stack([stack] * 2), np.ones((3, 2))),
+         "Us, weights: expected leading axes that broadcast, got (2, 2, 5, 2) and (3, 2)"),
+    ]:
+        assert _message(call) == (ValueError, want)
+    for call, name in ((lambda: M.projection_kernel(2 * stack), "Us"),
+                       (lambda: M.projection_kernel(stack, 2 * stack), "Vs")):
+        exc, msg = _message(call)
+        assert exc is ValueError and msg.startswith(f"{name}: expected orthonormal columns ("), msg
+    # The warnings count the sets they concern: 2 tied sets of 3, 1 unconverged set of 2.
+    e = np.eye(3)
+    tied = np.stack([e[:, [0]], e[:, [1]]])
+    clear = np.stack([e[:, [0]], e[:, [0]]])
+    with pytest.warns(NonUniqueMeanWarning, match=r"^mean_proj: the mean is not unique for 2 "
+                                                  r"set\(s\)"):
+        M.mean_proj(np.stack([tied, clear, tied]))
+    Us, _ = _spread_set(seed=14, k=3)
+    pair = np.stack([np.stack([Us[0]] * 3), Us])
+    with pytest.warns(ConvergenceWarning, match=r"^karcher_mean: 1 set\(s\) did not converge"):
+        M.karcher_mean(pair, max_iter=1)
+
+
+def test_one_point_sets_in_a_stack_and_the_karcher_tolerance_bound():
+    # A stack of sets of one line: k r = 1 < r + 1 columns, the missing eigenvalue is 0.
+    e = np.eye(3)
+    _, info = M.mean_proj(np.stack([e[:, [0]][None], e[:, [1]][None]]), return_info=True)
+    assert info.eigenvalues.shape == (2, 2)
+    assert_allclose(info.eigenvalues, [[1.0, 0.0], [1.0, 0.0]], rtol=1e-14)
+    # Converged means ||grad|| <= tol: a tolerance equal to the start's gradient norm stops
+    # at once.
+    Us, w = _spread_set(seed=15, k=3)
+    X0 = M.exp(Us[0], 0.1 * M.random_tangent(Us[0], rng=1))
+    _, info = M.karcher_mean(Us, w, init=X0, tol=1.0, return_info=True)
+    g0 = float(info.grad_norm)
+    assert int(info.iterations) == 0 and g0 > 0
+    _, info = M.karcher_mean(Us, w, init=X0, tol=g0, return_info=True)
+    assert int(info.iterations) == 0 and bool(info.converged)
+
+
+def test_products_of_cosines_for_tiny_angles():
+    # fubini_study = arccos(prod cos theta) and binet_cauchy = sqrt(1 - prod cos^2) for one
+    # angle are theta and sin theta: exact for tiny angles only through log1p(-sin^2).
+    for theta in (1e-12, 1e-9, 3e-5):
+        U1, U2 = pair_with_angles(np.array([theta]), 4, np.random.default_rng(0), rotate=False)
+        assert float(M.dist(U1, U2, "fubini_study")) == pytest.approx(theta, rel=1e-12)
+        assert float(M.dist(U1, U2, "binet_cauchy")) == pytest.approx(math.sin(theta), rel=1e-12)
+
+
+def test_stacks_of_unequal_ranks_defaults_and_integer_bases():
+    # Stacks: the rank message names r of each, and principal angles of p < q columns are
+    # those of each pair.
+    A = M.random_point(5, 1, size=2, rng=50)
+    B = M.random_point(5, 2, size=2, rng=51)
+    assert _message(lambda: M.dist(B, A)) == (ValueError,
+                                              "U1, U2: expected equal ranks r, got 2 and 1")
+    for U1, U2 in ((A, B), (B, A)):
+        got = M.principal_angles(U1, U2)
+        assert got.shape == (2, 1)
+        for i in range(2):
+            assert_allclose(got[i], M.principal_angles(U1[i], U2[i]), atol=1e-15)
+    exc, msg = _message(lambda: M.check_basis(2 * np.eye(3)[:, :2]))
+    assert msg.startswith("U: expected orthonormal columns (")  # the default name
+    np.testing.assert_array_equal(M.check_basis(np.eye(3, dtype=np.int64)[:, :2]),
+                                  np.eye(3)[:, :2])  # integer bases are bases
+    # Overflowing squares in a stack: the error, not a floating-point warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        exc, msg = _message(lambda: M.check_basis(1e200 * np.stack([U52, V52])))
+    assert exc is ValueError and msg.endswith("got entries whose squares overflow")
+    # tie_rtol reaches the eigen-gap test: a gap of ~4e-12 is a tie by default, not at 0.
+    e = np.eye(3)
+    lines = np.stack([e[:, [0]], e[:, [1]]])
+    w = [0.5 + 1e-12, 0.5 - 1e-12]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _, info = M.mean_proj(lines, w, tie_rtol=0.0, return_info=True)
+    assert bool(info.unique)
+    with pytest.warns(NonUniqueMeanWarning):
+        M.mean_proj(lines, w)
+
+
+def test_check_basis_short_columns_empty_stacks_and_the_loop_tolerance():
+    # Columns shorter than 1 deviate below the identity: rejected like longer ones.
+    exc, msg = _message(lambda: M.check_basis(0.5 * np.eye(3)[:, :2]))
+    assert exc is ValueError and msg.startswith("U: expected orthonormal columns (") and \
+        "got 0.75;" in msg
+    assert M.check_basis(np.empty((0, 5, 2))).shape == (0, 5, 2)  # an empty stack is valid
+    # Converged inside the loop means ||grad|| <= tol too: the norm reached after two
+    # iterations, taken as tol, stops there.
+    Us, w = _spread_set(seed=16, k=3)
+    with pytest.warns(ConvergenceWarning):
+        _, info = M.karcher_mean(Us, w, tol=1e-300, max_iter=2, return_info=True)
+    _, info = M.karcher_mean(Us, w, tol=float(info.grad_norm), return_info=True)
+    assert int(info.iterations) == 2 and bool(info.converged)
