@@ -109,8 +109,9 @@ DOCS_AND_README = [ROOT / "README.md", *DOCS]
 REPO_PATH_RE = re.compile(r"(?<![\w/.-])((?:docs|experiments|tests|grassmann_ssr|benchmarks)"
                           r"/[\w/.-]*\w)")
 MD_NAME_RE = re.compile(r"(?<![\w/.-])([\w-]+\.md)\b")
-#: Files the docs name that a run writes, not files of the repository.
-OUTPUT_NAMES = {"summary.md"}
+#: Files the docs name that a run writes, not files of the repository (a study's summary;
+#: the mutation run's list of survivors, in its scratch folder).
+OUTPUT_NAMES = {"summary.md", "survivors.md"}
 #: Folders the docs name that a documented command makes (``npm ci --prefix docs/_mathjax``
 #: for the offline site), not folders of the repository.
 MADE_PATHS = {"docs/_mathjax/node_modules"}
