@@ -13,8 +13,10 @@ numbers
     windows) are compared the same way and so must be equal.
 printed text
     Everything but the numbers is identical; each printed number is the same
-    string, or differs by one unit in its last printed digit only where
-    numbers within the tolerance print it (:func:`printed_differences`).
+    string, or its printed value agrees within the tolerance (rounding noise
+    about zero, printed in full), or it differs by one unit in its last
+    printed digit only where numbers within the tolerance print it
+    (:func:`printed_differences`).
 figures
     The same size and mode; decoded, no channel differs by more than
     :data:`PIXEL_LEVELS` levels of 255, and at most :data:`PIXEL_FRACTION` of
@@ -303,7 +305,7 @@ def printed_differences(
                                                  f"{a[j:j + 40]!r} against {b[j:j + 40]!r}"))
             return out
         for x, y in zip(nums_a, nums_b, strict=True):
-            if x == y:
+            if x == y or close(float(x), float(y)):  # e.g. rounding noise about 0, printed
                 continue
             if candidates is None:
                 candidates = [text.splitlines() for text in (alternatives() if alternatives

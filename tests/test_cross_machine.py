@@ -92,6 +92,11 @@ def test_printed_numbers_agree_at_their_printed_precision() -> None:
     assert str(d) == "s.md:2: the text differs from column 7: 'fails (4/4)' against 'holds (4/4)'"
     (d,) = printed_differences(old + "more\n", old, name="s.md")
     assert d.what == "3 lines against 2"
+    # Rounding noise about an exact zero, printed in full: the values agree within ATOL.
+    noise = "mean deviation 3.807e-16 and 2.658e-16\n"
+    assert printed_differences(noise.replace("3.807", "3.911").replace("2.658", "3.326"),
+                               noise, name="s.md") == []
+    assert printed_differences("0.600\n", "0.500\n", name="s.md") != []
     # A rounding boundary that changes the number of digits is still a neighbour.
     assert printed_differences("1.00", "0.999", name="s", alternatives=lambda: ["0.999"]) == []
 
