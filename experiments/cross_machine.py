@@ -70,8 +70,9 @@ _NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 #: rounding, so they agree in order of magnitude, not in value.
 AMPLIFICATION = 1000.0
 #: The most a rounding-sensitive cell may move between machines, relatively: a loop that
-#: amplifies rounding to a few per cent of a single frame's deviation (the largest measured:
-#: 4.4 %) is still the same computation; a tenfold larger difference is not.
+#: amplifies rounding to several per cent of one measurement (the largest measured between
+#: two machines: 10.7 %, a Grassmann cell of the real-motion study) is still the same
+#: computation; a difference of a fifth is not.
 SENSITIVE_CAP = 0.2
 
 
