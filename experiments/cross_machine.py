@@ -425,12 +425,10 @@ def nudged_copy(src: Path, dst: Path, schema: sweep_io.Schema, *, direction: int
         return np.where(whole, x, x * (1.0 + direction * rtol * u))
 
     rows = sweep_io.read_rows(src / sweep_io.RESULTS, schema)
-    with open(dst / sweep_io.RESULTS, "w", encoding="utf-8", newline="") as f:
-        f.write(sweep_io.header(schema))
-        for row in rows:
-            for col in sorted(schema.measured):
-                row[col] = float(move(np.array(row[col])))
-            f.write(sweep_io.format_row(row, schema))
+    for row in rows:
+        for col in sorted(schema.measured):
+            row[col] = float(move(np.array(row[col])))
+    sweep_io.write_rows(dst / sweep_io.RESULTS, rows, schema)
     arrays = sweep_io.read_npz(src / sweep_io.ARRAYS)
     sweep_io.write_npz(dst / sweep_io.ARRAYS, {
         key: move(value) if value.dtype.kind == "f" else value for key, value in arrays.items()})

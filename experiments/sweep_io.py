@@ -241,6 +241,14 @@ def read_rows(csv_path: Path, schema: Schema = SWEEP) -> list[dict]:
     return rows
 
 
+def write_rows(csv_path: Path, rows: Sequence[dict], schema: Schema = SWEEP) -> None:
+    """Write a whole results file: the header and ``rows`` in their order (``format_row``)."""
+    with open(csv_path, "w", encoding="utf-8", newline="") as f:
+        f.write(header(schema))
+        for row in rows:
+            f.write(format_row(row, schema))
+
+
 def canonicalize(csv_path: Path, order: list[str], schema: Schema = SWEEP) -> None:
     """Rewrite the results in the canonical cell order (atomic rename)."""
     with open(csv_path, encoding="utf-8", newline="") as f:

@@ -65,19 +65,12 @@ from typing import Any
 
 import numpy as np
 
-# The oracle's vocabularies and validators (both import only NumPy), so that every
-# backend accepts and rejects the same options with the same messages. The torch
-# backend module imports no torch at import time; its KINDS and DEGENERATE_RTOL are
-# the backends' one definition of the row-stochastic kinds and the fallback test.
-from grassmann_ssr._validation import (
-    check_bool,
-    check_optional_positive,
-    check_window_size,
-    choice,
-    warn_if_output_frozen,
-)
-from grassmann_ssr.selfexpr import FEEDS, GRANULARITIES
-from grassmann_ssr.torch_backend import DEGENERATE_RTOL, KINDS
+# The oracle's validators (they import only NumPy), so that every backend accepts and
+# rejects the same options with the same messages. The torch backend module imports no
+# torch at import time; its check_options and DEGENERATE_RTOL are the backends' one
+# check of the options and one fallback test.
+from grassmann_ssr._validation import choice, warn_if_output_frozen
+from grassmann_ssr.torch_backend import DEGENERATE_RTOL, check_options
 
 __all__ = [
     "SSRConfig",
@@ -173,15 +166,8 @@ class SSRConfig:
 
     def __post_init__(self) -> None:
         # The checks of selfexpr.SSR.__init__, in its order, message for message.
-        values = {
-            "window": check_window_size(self.window),
-            "affinity": choice(self.affinity, KINDS, "affinity"),
-            "combine": choice(self.combine, ("linear",), "combine"),
-            "feed": choice(self.feed, FEEDS, "feed"),
-            "temperature": check_optional_positive(self.temperature, "temperature"),
-            "exclude_self": check_bool(self.exclude_self, "exclude_self"),
-            "granularity": choice(self.granularity, GRANULARITIES, "granularity"),
-        }
+        values = check_options(self.window, self.affinity, self.combine, self.feed,
+                               self.temperature, self.exclude_self, self.granularity)
         for name, value in values.items():  # canonical Python types: hashable, comparable
             object.__setattr__(self, name, value)
         warn_if_output_frozen(self.exclude_self, self.feed, stacklevel=5)

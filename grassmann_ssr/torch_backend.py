@@ -52,10 +52,48 @@ from grassmann_ssr.selfexpr import FEEDS, GRANULARITIES
 if TYPE_CHECKING:  # pragma: no cover - typing only; torch stays optional at run time
     import torch
 
-__all__ = ["DEGENERATE_RTOL", "KINDS", "TorchSSR", "oracle_adapters", "ssr_step"]
+__all__ = ["DEGENERATE_RTOL", "KINDS", "TorchSSR", "check_options", "oracle_adapters",
+           "ssr_step"]
 
 #: Affinity kinds this backend implements (the row-stochastic kinds of selfexpr).
 KINDS = ("dot", "softmax", "cosine")
+
+
+def check_options(window: Any = 8, affinity: str = "dot", combine: str = "linear",
+                  feed: str = "corrected", temperature: float | None = None,
+                  exclude_self: bool = False, granularity: str = "state") -> dict[str, Any]:
+    """The options of a streaming SSR backend, checked as :class:`selfexpr.SSR` checks them.
+
+    The checks of ``selfexpr.SSR.__init__``, in its order and message for
+    message, for the options a backend of this kind implements (``KINDS``, the
+    linear combination); each backend (this one, ``jax_backend``) calls it, so
+    they accept and reject the same values alike. No torch needed.
+
+    Returns
+    -------
+    dict
+        The checked options by name, in canonical Python types (a NumPy
+        integer window becomes an int).
+
+    Raises
+    ------
+    ValueError, TypeError
+        A bad option, named.
+
+    Examples
+    --------
+    >>> check_options(window=np.int64(4))["window"]
+    4
+    """
+    return {
+        "window": check_window_size(window),
+        "affinity": choice(affinity, KINDS, "affinity"),
+        "combine": choice(combine, ("linear",), "combine"),  # the one combine implemented
+        "feed": choice(feed, FEEDS, "feed"),
+        "temperature": check_optional_positive(temperature, "temperature"),
+        "exclude_self": check_bool(exclude_self, "exclude_self"),
+        "granularity": choice(granularity, GRANULARITIES, "granularity"),
+    }
 
 #: Degenerate-row threshold of selfexpr.affinity: a row with
 #: ``sum_l phi_l <= DEGENERATE_RTOL * sum_l |phi_l|`` (or a non-finite sum) falls back
@@ -400,21 +438,15 @@ class TorchSSR:
         compile: bool | str = False,
     ) -> None:
         _torch()  # fail here, with the install hint, rather than at the first step
-        # The checks of selfexpr.SSR.__init__, message for message.
-        window = check_window_size(window)
-        affinity = choice(affinity, KINDS, "affinity")
-        combine = choice(combine, ("linear",), "combine")  # the one combine implemented here
-        feed = choice(feed, FEEDS, "feed")
-        temperature = check_optional_positive(temperature, "temperature")
-        exclude_self = check_bool(exclude_self, "exclude_self")
-        granularity = choice(granularity, GRANULARITIES, "granularity")
-        self.window = window
-        self.affinity = affinity
-        self.granularity = granularity
-        self.feed = feed
-        self.temperature = temperature
-        self.exclude_self = exclude_self
-        self.combine = combine
+        options = check_options(window, affinity, combine, feed, temperature, exclude_self,
+                                granularity)
+        self.window = window = options["window"]
+        self.affinity = affinity = options["affinity"]
+        self.granularity = granularity = options["granularity"]
+        self.feed = feed = options["feed"]
+        self.temperature = temperature = options["temperature"]
+        self.exclude_self = exclude_self = options["exclude_self"]
+        self.combine = combine = options["combine"]
         warn_if_output_frozen(self.exclude_self, feed)  # the oracle's warning, shared
         kernel = functools.partial(
             ssr_step,

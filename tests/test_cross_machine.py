@@ -162,10 +162,8 @@ def test_a_nudged_copy_moves_measurements_only(tmp_path: Path) -> None:
     src = tmp_path / "src"
     src.mkdir()
     (src / sweep_io.CONFIG).write_text("{}")
-    with open(src / sweep_io.RESULTS, "w", encoding="utf-8", newline="") as f:
-        f.write(sweep_io.header(schema))
-        f.write(sweep_io.format_row({"cell_id": "a", "k": 0.5, "dev": 0.25, "n_bad": 3.0},
-                                    schema))
+    sweep_io.write_rows(src / sweep_io.RESULTS,
+                        [{"cell_id": "a", "k": 0.5, "dev": 0.25, "n_bad": 3.0}], schema)
     sweep_io.write_npz(src / sweep_io.ARRAYS, {"a/curve": np.array([0.1, 1.0, 0.3]),
                                                "a/ids": np.arange(3)})
     for direction in (1, -1):

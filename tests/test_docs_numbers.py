@@ -149,6 +149,21 @@ def report_differences(made: Path, stored: Path, scratch: Path) -> list[cross_ma
     return diffs
 
 
+def _rewrite(folder: Path, change) -> None:
+    """Apply ``change(rows)`` to a copy's results.csv in place."""
+    rows = sweep_io.read_rows(folder / "results.csv")
+    change(rows)
+    sweep_io.write_rows(folder / "results.csv", rows)
+
+
+def _one_ulp_up(rows: list[dict]) -> None:
+    """Every measurement that is not a count one ulp up: another machine's last bits."""
+    for row in rows:
+        for col in sorted(sweep_io.SWEEP.measured):
+            if not row[col].is_integer():
+                row[col] = float(np.nextafter(row[col], np.inf))
+
+
 def _last_bit(a: np.ndarray, toward: float) -> np.ndarray:
     """Every float of ``a`` that is not a whole number (a count, a flag) one ulp moved."""
     if a.dtype.kind != "f":
@@ -168,26 +183,18 @@ def remade(tmp_path_factory) -> dict[str, Path]:
     base = tmp_path_factory.mktemp("remade")
     out = {"stored": _copy_run(STORED, base / "stored")}
     noise = _copy_run(STORED, base / "noise")
-    rows = sweep_io.read_rows(STORED / "results.csv")
-    with open(noise / "results.csv", "w", encoding="utf-8", newline="") as f:
-        f.write(sweep_io.header())
-        for row in rows:
-            for col in sorted(sweep_io.SWEEP.measured):
-                if not row[col].is_integer():  # not a count
-                    row[col] = float(np.nextafter(row[col], np.inf))
-            f.write(sweep_io.format_row(row))
+    _rewrite(noise, _one_ulp_up)
     arrays = sweep_io.read_npz(STORED / "arrays.npz")
     sweep_io.write_npz(noise / "arrays.npz", {k: _last_bit(v, np.inf) for k, v in arrays.items()})
     out["noise"] = noise
     changed = _copy_run(STORED, base / "changed")
-    rows = sweep_io.read_rows(STORED / "results.csv")
-    target = next(r for r in rows if r["study"] == "main" and r["loop"] == "open"
-                  and r["drift"] == "iid" and r["regularizer"] == "ssr(dot,linear,raw)")
-    target["dev_mean"] *= 1.01
-    with open(changed / "results.csv", "w", encoding="utf-8", newline="") as f:
-        f.write(sweep_io.header())
-        for row in rows:
-            f.write(sweep_io.format_row(row))
+
+    def one_percent(rows):
+        target = next(r for r in rows if r["study"] == "main" and r["loop"] == "open"
+                      and r["drift"] == "iid" and r["regularizer"] == "ssr(dot,linear,raw)")
+        target["dev_mean"] *= 1.01
+
+    _rewrite(changed, one_percent)
     # A bump of up to 0.05 that keeps each response's start and its settled value of 1.
     sweep_io.write_npz(changed / "arrays.npz", {
         k: v + 0.2 * v * (1 - v) if k.endswith("/step_response") else v
@@ -329,26 +336,10 @@ def test_the_stored_rows_are_what_the_code_computes(one_seed_run: Path) -> None:
     assert not diffs, f"{cross_machine.describe(diffs)}; {RERUN}"
 
 
-def _rewrite(folder: Path, change) -> None:
-    """Apply ``change(rows)`` to a copy's results.csv in place."""
-    rows = sweep_io.read_rows(folder / "results.csv")
-    change(rows)
-    with open(folder / "results.csv", "w", encoding="utf-8", newline="") as f:
-        f.write(sweep_io.header())
-        for row in rows:
-            f.write(sweep_io.format_row(row))
-
-
 def test_the_row_check_passes_last_bit_noise_and_fails_a_real_change(
         one_seed_run: Path, tmp_path: Path) -> None:
     noise = shutil.copytree(one_seed_run, tmp_path / "noise")
-
-    def nudge(rows):
-        for row in rows:
-            for col in ("dev_mean", "lag", "msd_tail"):
-                row[col] = float(np.nextafter(row[col], np.inf))
-
-    _rewrite(noise, nudge)
+    _rewrite(noise, _one_ulp_up)
     arrays = sweep_io.read_npz(noise / "arrays.npz")
     sweep_io.write_npz(noise / "arrays.npz", {k: _last_bit(v, -np.inf) for k, v in arrays.items()})
     assert not run_differences(noise)
