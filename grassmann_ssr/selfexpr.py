@@ -198,7 +198,9 @@ def _normalise_rows(phi: Array) -> tuple[Array, Array]:
     with np.errstate(invalid="ignore", over="ignore"):
         s = phi.sum(axis=-1)
         mass = np.abs(phi).sum(axis=-1)
-        degenerate = ~np.isfinite(s) | ~np.isfinite(mass) | (s <= DEGENERATE_RTOL * mass)
+        # |s| <= mass entry by entry (both sums use one summation order, and
+        # rounding is monotone), so a finite mass implies a finite s.
+        degenerate = ~np.isfinite(mass) | (s <= DEGENERATE_RTOL * mass)
         C = phi / np.where(degenerate, 1.0, s)[..., None]
     if degenerate.any():
         m, k = phi.shape[-2:]
@@ -1112,7 +1114,7 @@ class SSR(_Streaming):
         self._head = (pos.p + 1) % self.window
         self._shape, self._dtype = x.shape, x.dtype
         self.last_weights = np.array(c, copy=True)
-        self.n_degenerate += int(np.sum(deg_last))
+        self.n_degenerate += int(np.count_nonzero(deg_last))
         return shat
 
     def _admit(self, state: ArrayLike) -> Array:
@@ -1176,9 +1178,16 @@ class SSR(_Streaming):
         uses.
         """
         m = pos.m
-        if pos.full:  # the oldest state leaves: shift the kept block up-left by one
+        if pos.full:
+            # The oldest state leaves: entry (i + 1, j + 1) moves to (i, j), which in
+            # each C-ordered (m, m) block is one shift of the flat index by m + 1.
+            # One long copy per block instead of m - 1 short rows; it also writes
+            # wrong values into the last column and row, which are overwritten
+            # with the new row just below.
             G_new = np.empty_like(self._gram)
-            G_new[..., : m - 1, : m - 1] = self._gram[..., 1:, 1:]
+            flat_new = G_new.reshape(*G_new.shape[:-2], m * m)
+            flat_old = self._gram.reshape(*G_new.shape[:-2], m * m)
+            flat_new[..., : m * m - m - 1] = flat_old[..., m + 1 :]
         else:
             G_new = self._gram.copy()
         g_log = g[..., pos.order]
@@ -1202,6 +1211,10 @@ class SSR(_Streaming):
         """
         if self._combines_bases:
             return False
+        if self.affinity != "lsr":
+            # Rows normalised to sum 1: a non-negative row sums to 1 within
+            # m * eps, so the sum test below cannot fail and is skipped.
+            return bool((c >= 0).all())
         return bool((c >= 0).all() and (c.sum(axis=-1) <= 1.0 + 1e-9).all())
 
     def _combine(self, pos: _RingPositions, x: Array, c: Array, convex: bool) -> Array:

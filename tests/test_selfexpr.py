@@ -1069,6 +1069,36 @@ def test_streaming_output_dtypes():
         assert reg.step(np.ones((2, 3))).dtype == want  # the first state's dtype is kept
 
 
+@pytest.mark.parametrize("granularity", ["state", "token"])
+@pytest.mark.parametrize("feed", ["raw", "corrected"])
+@pytest.mark.parametrize("kind", ["dot", "softmax", "cosine"])
+def test_streaming_step_allocates_nothing_of_the_states_size_but_its_result(
+    granularity, feed, kind
+):
+    # docs/ssr.md "Cost": at steady state a step with convex weights makes no
+    # temporary of the state's size (no copy on admission, no norm or mask
+    # temporaries); the one state-sized allocation is the returned state. The
+    # (N, k, k) Gram blocks of token granularity are 2 % of a state here.
+    import tracemalloc
+
+    rng = np.random.default_rng(7)
+    base = rng.standard_normal((16, 4096)).astype(np.float32)
+    states = [base + np.float32(0.1) * rng.standard_normal(base.shape, dtype=np.float32)
+              for _ in range(12)]
+    reg = SSR(window=4, affinity=kind, feed=feed, granularity=granularity)
+    for s in states[:6]:
+        reg.step(s)
+    tracemalloc.start()
+    try:
+        start = tracemalloc.get_traced_memory()[0]
+        out = reg.step(states[6])
+        peak = tracemalloc.get_traced_memory()[1] - start
+    finally:
+        tracemalloc.stop()
+    assert np.all(reg.last_weights >= 0)  # the convex path is what is measured
+    assert out.nbytes <= peak < 1.1 * out.nbytes, peak / out.nbytes
+
+
 def test_rejected_states_messages_and_fuse_alpha_keeps_no_alias():
     nan = np.array([1.0, np.nan])
     for reg in (SSR(window=2), FuseAlpha(0.5), Identity()):
