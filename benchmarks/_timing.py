@@ -9,7 +9,12 @@ from collections.abc import Callable, Iterator, Sequence
 
 
 def best_times(
-    fns: Sequence[Callable[[], object]], repeats: int, inner: int = 1, *, per_call: bool = False
+    fns: Sequence[Callable[[], object]],
+    repeats: int,
+    inner: int = 1,
+    *,
+    per_call: bool = False,
+    before: Callable[[], object] | None = None,
 ) -> list[float]:
     """Best seconds per call of each function, over ``repeats`` interleaved rounds.
 
@@ -18,17 +23,23 @@ def best_times(
     the usual estimate of the cost itself under such noise. ``per_call=False``
     times the ``inner`` calls as one block (for calls near the clock's
     resolution); ``per_call=True`` times each call alone (so the cache state
-    a previous case left is not averaged in).
+    a previous case left is not averaged in). ``before``, when given, runs
+    untimed before each timed call or block (e.g. to evict the caches, so
+    that every case starts from the same cold state whatever ran before it).
     """
     best = [float("inf")] * len(fns)
     for _ in range(repeats):
         for i, fn in enumerate(fns):
             if per_call:
                 for _ in range(inner):
+                    if before is not None:
+                        before()
                     t0 = time.perf_counter()
                     fn()
                     best[i] = min(best[i], time.perf_counter() - t0)
             else:
+                if before is not None:
+                    before()
                 t0 = time.perf_counter()
                 for _ in range(inner):
                     fn()

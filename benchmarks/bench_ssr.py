@@ -13,6 +13,13 @@ Run: ``python benchmarks/bench_ssr.py`` (about a minute). Prints one table:
    holds), never a cache-hot fixed vector. Target for the paper's
    configuration (dot, state, feed "corrected"): ratio <= 1.3. Reported for
    dot/state and dot/token, both feeds, and softmax.
+   Then what each ratio is made of (section 1b): the passes over a state
+   (one read or one write of N x D values) that the configuration makes
+   beyond the floor's 2k + 4, counted in docs/ssr.md ("Cost"), and the
+   fixed cost of its small-array arithmetic (weights, Gram row, checks),
+   measured as the step's time minus the floor's on a state of the same
+   number of rows but D = 4, where the passes cost next to nothing.
+   Predicted ratio = (2k + 4 + extra passes) / (2k + 4) + fixed cost / floor.
 2. The incremental step (kept Gram matrix, one new row) against recomputing
    the full k x k affinity of the window at each step (``ssr`` on the window).
 3. Peak traced memory (tracemalloc) of a stream of 10^4 steps against 10^2
@@ -59,14 +66,16 @@ class _Floor:
     """The unavoidable work of one step on a ring buffer laid out like the step's.
 
     ``g = <ring slots, x>``, ``out = sum_j c_j ring_j`` and ``ring[p] = x``, with
-    ``x`` the next of the 16 states (never a cache-hot fixed vector).
+    ``x`` the next of the 16 states (never a cache-hot fixed vector): 2k + 4
+    passes over a state (k + 1 reads, k reads and a write, a read and a write).
     """
 
     def __init__(self, states: list[np.ndarray], token: bool) -> None:
         self.token = token
         window = np.stack(states[:K])  # (K, N, D)
         self.ring = np.ascontiguousarray(window.swapaxes(0, 1)) if token else window.copy()
-        self.c = np.full((N_TOK, 1, K) if token else K, 1.0 / K, dtype=np.float32)
+        n_tok = states[0].shape[0]
+        self.c = np.full((n_tok, 1, K) if token else K, 1.0 / K, dtype=np.float32)
         self.xs = iter(states * 100_000)
         self.p = 0
 
@@ -85,32 +94,68 @@ class _Floor:
         return out
 
 
-def bench_step(rng: np.random.Generator, repeats: int) -> list[tuple[str, float, float]]:
-    states = _stream(rng, 16, (N_TOK, D))
-    floors = {"state": _Floor(states, token=False), "token": _Floor(states, token=True)}
-    configs = [
-        ("dot/state/corrected (the paper's)", "state", dict(affinity="dot", feed="corrected")),
-        ("dot/state/raw", "state", dict(affinity="dot", feed="raw")),
-        ("softmax/state/corrected", "state", dict(affinity="softmax", feed="corrected")),
-        ("dot/token/corrected", "token", dict(affinity="dot", feed="corrected")),
-        ("dot/token/raw", "token", dict(affinity="dot", feed="raw")),
-    ]
-    fns = [floors["state"], floors["token"]]
-    for _, gran, kw in configs:
+FLOOR_PASSES = 2 * K + 4
+
+# Before each timed step, a pass over this many bytes evicts the caches (twice a
+# 32 MiB L3), so that every step and every floor starts from memory, as a step
+# does after the rest of a model's forward pass, whichever case ran before it.
+EVICT_BYTES = 64 * 2**20
+
+# (name, granularity, SSR options, passes beyond the floor's; docs/ssr.md "Cost").
+# State granularity: <x, x> is its own pass (the slot of x keeps its old state
+# until the step is accepted), and x is read once more when the window lies
+# around the slot of x in two pieces ((k - 2) / k of the steps); the floor's
+# read of the leaving state is not made. Token granularity: one batched
+# product over all k slots, so only <x, x> is extra. feed="corrected" writes
+# the slot twice (x for the combination, then S_hat).
+CONFIGS = [
+    ("dot/state/corrected (the paper's)", "state", dict(affinity="dot", feed="corrected"),
+     2 + (K - 2) / K),
+    ("dot/state/raw", "state", dict(affinity="dot", feed="raw"), (K - 2) / K),
+    ("softmax/state/corrected", "state", dict(affinity="softmax", feed="corrected"),
+     2 + (K - 2) / K),
+    ("dot/token/corrected", "token", dict(affinity="dot", feed="corrected"), 3.0),
+    ("dot/token/raw", "token", dict(affinity="dot", feed="raw"), 1.0),
+]
+
+
+def _step_times(
+    rng: np.random.Generator, repeats: int, shape: tuple[int, int]
+) -> tuple[dict[str, float], list[float]]:
+    """Best seconds per call of the two floors and of each configuration's step."""
+    states = _stream(rng, 16, shape)
+    fns = [_Floor(states, token=False), _Floor(states, token=True)]
+    for _, gran, kw, _ in CONFIGS:
         reg = SSR(window=K, granularity=gran, **kw)
         for s in states[:K]:  # fill the window: steady state
             reg.step(s)
         it = iter(states * 100_000)
         fns.append(lambda reg=reg, it=it: reg.step(next(it)))
-    times = best_times(fns, repeats)
-    floor_t = {"state": times[0], "token": times[1]}
+    scratch = np.zeros(EVICT_BYTES // 8)
+    times = best_times(fns, repeats, before=lambda: scratch.__iadd__(1.0))
+    return {"state": times[0], "token": times[1]}, times[2:]
+
+
+def bench_step(
+    rng: np.random.Generator, repeats: int
+) -> tuple[list[tuple[str, float, float]], list[tuple[str, float, float]]]:
+    """Section 1 (each step against its floor) and section 1b (what the ratio is made of)."""
+    floor_t, times = _step_times(rng, repeats, (N_TOK, D))
+    # The same steps where a pass costs next to nothing: what is left is the
+    # fixed cost of the small-array work (the (N, k) weights for tokens).
+    small_floor, small_times = _step_times(rng, repeats, (N_TOK, 4))
     rows = [
         ("floor, state layout (8, 768, 768): 2 gemv + 1 slot", floor_t["state"], 1.0),
         ("floor, token layout (768, 8, 768): 2 gemv + 1 slot", floor_t["token"], 1.0),
     ]
-    rows += [(f"SSR.step {name}", t, t / floor_t[gran])
-             for (name, gran, _), t in zip(configs, times[2:], strict=True)]
-    return rows
+    parts = []
+    for (name, gran, _, extra), t, t_small in zip(CONFIGS, times, small_times, strict=True):
+        rows.append((f"SSR.step {name}", t, t / floor_t[gran]))
+        fixed = max(t_small - small_floor[gran], 0.0)
+        predicted = (FLOOR_PASSES + extra) / FLOOR_PASSES + fixed / floor_t[gran]
+        parts.append((f"{name.split(' ')[0]}: +{extra:.2f} passes, fixed {fixed * 1e6:.0f} us",
+                      predicted, t / floor_t[gran]))
+    return rows, parts
 
 
 def bench_incremental(rng: np.random.Generator, repeats: int) -> list[tuple[str, float, float]]:
@@ -168,9 +213,15 @@ def main() -> None:
               f"BLAS threads {threads}")
         print(f"{'case':58s} {'value':>12s} {'ratio':>7s}")
         print("-" * 79)
+        step_rows, parts = bench_step(rng, repeats)
+        print("1. step vs floor (target for the paper's configuration <= 1.3)")
+        for name, value, ratio in step_rows:
+            print(f"  {name:56s} {value * 1e3:9.3f}  ms {ratio:6.2f}")
+        print(f"1b. what each ratio is made of ({FLOOR_PASSES} passes in the floor)"
+              f"{'predicted':>14s} {'ratio':>7s}")
+        for name, predicted, ratio in parts:
+            print(f"  {name:56s} {predicted:13.2f} {ratio:6.2f}")
         for title, rows, unit in (
-            ("1. step vs floor (target for the paper's configuration <= 1.3)",
-             bench_step(rng, repeats), "ms"),
             ("2. incremental vs full recomputation", bench_incremental(rng, repeats), "ms"),
             ("3. memory vs sequence length (target ratio ~ 1)", bench_memory(rng), "KiB"),
         ):
