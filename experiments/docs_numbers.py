@@ -73,7 +73,16 @@ expressions that start with ``mocap:`` (arguments are plain values, in order):
     (arguments: sequence, condition, lam, regularizer, k).
 ``mocap:count(name)``
     A count of the verdicts: ``settings``, ``beats_tuned``, ``under_settings``,
-    ``helps_under``.
+    ``helps_under``; and of the velocity-aware regularizer's settings where one of
+    its variants beats the tuned model (``ab_beats_tuned``) or the best SSR
+    (``ab_beats_ssr``) by more than the margin.
+``mocap:ab(sequence,condition,lam,regularizer,baseline)``, ``mocap:ab_ratio(...)``
+    The velocity-aware regularizer's paired ratio with its interval (``ab_ratio``:
+    the value alone); ``baseline`` is ``same``, ``tuned``, ``ssr`` (the setting's
+    best SSR), ``shape_tuned`` or ``shape_ssr`` (the 3D error, to the tuned
+    model's or the best SSR's).
+``mocap:ab_index(sequence,condition,lam,regularizer)``
+    The tracking index its gains came from (geometric mean over seeds).
 ``mocap:law_rows(source[,condition])``, ``mocap:law_sign(...)``, ``mocap:law_factor(...)``
     The feedback law's prediction (``source``: ``truth`` or ``stream``)
     against the measurement: the rows predicted, those on the right side of
@@ -103,7 +112,13 @@ import numpy as np
 import sweep.cells
 import sweep.schema
 from realmotion.cells import SCHEMA, MocapConfig, best_lams, under_smoothed
-from realmotion.report import agreement, comparisons, settings
+from realmotion.report import (
+    agreement,
+    comparisons,
+    settings,
+    velocity_comparisons,
+    velocity_counts,
+)
 from studykit import cli, cross_machine, store
 from studykit.stats import Ratio, paired_ratio
 from sweep.claims import kstar_data, kstar_exponents, loop_recalls
@@ -382,12 +397,27 @@ class MocapNumbers:
         return comparisons(self.rows, store.read_arrays(self.folder))
 
     @cached_property
+    def vcomps(self) -> list:
+        return velocity_comparisons(self.rows, store.read_arrays(self.folder))
+
+    @cached_property
     def counts(self) -> dict[str, int]:
         sets = settings(self.comps)
         under = [s for s in sets if s.lam_under != s.lam_best]
+        ab = velocity_counts(self.vcomps)
         return {"settings": len(sets), "beats_tuned": sum(s.beats_tuned for s in sets),
                 "under_settings": len(under),
-                "helps_under": sum(s.helps_under for s in under)}
+                "helps_under": sum(s.helps_under for s in under),
+                "ab_beats_tuned": ab["beats_tuned"], "ab_beats_ssr": ab["beats_ssr"]}
+
+    def _velocity(self, args: Sequence[str]):
+        if len(args) != 4:
+            raise ExpressionError(f"expected sequence,condition,lam,regularizer, got {args}")
+        seq, cond, lam, reg = args
+        for v in self.vcomps:
+            if (v.sequence, v.condition, v.lam, v.reg) == (seq, cond, float(lam), reg):
+                return v
+        raise ExpressionError(f"no velocity-aware run {','.join(args)}")
 
     def _law(self, field: str, source: str, condition: str | None = None) -> float | int:
         attrs = {"truth": "predicted_truth", "stream": "predicted_stream"}
@@ -421,6 +451,8 @@ class MocapNumbers:
         """The text of one ``mocap:`` expression (without the prefix)."""
         name, args, spec = _parse(expr)
         baselines = {"same": "to_same", "tuned": "to_tuned", "shape": "shape_ratio"}
+        ab_baselines = {"same": "to_same", "tuned": "to_tuned", "ssr": "to_ssr",
+                        "shape_tuned": "shape_tuned", "shape_ssr": "shape_ssr"}
         number: dict[str, Callable[[], Any]] = {
             "runs": lambda: len(self.rows),
             "count": lambda: self.counts[args[0]],
@@ -437,6 +469,9 @@ class MocapNumbers:
                 == (args[0], args[1], float(args[2]))] or [math.nan])),
             "ci": lambda: getattr(self._comparison(args[:5]), baselines[args[5]]),
             "ratio": lambda: getattr(self._comparison(args[:5]), baselines[args[5]]),
+            "ab": lambda: getattr(self._velocity(args[:4]), ab_baselines[args[4]]),
+            "ab_ratio": lambda: getattr(self._velocity(args[:4]), ab_baselines[args[4]]),
+            "ab_index": lambda: self._velocity(args).tracking_index,
             "msd": lambda: self._comparison(args).measured_msd,
             "predicted_truth": lambda: self._comparison(args).predicted_truth,
             "predicted_stream": lambda: self._comparison(args).predicted_stream,
@@ -452,7 +487,7 @@ class MocapNumbers:
             raise ExpressionError(f"mocap:{expr}: {type(exc).__name__} {exc}") from None
         if name in ("best_lam", "under_lam"):
             return format(got, spec or "g")
-        return _formatted(got, spec, f"mocap:{expr}", interval=name == "ci")
+        return _formatted(got, spec, f"mocap:{expr}", interval=name in ("ci", "ab"))
 
 
 def render(text: str, numbers: Numbers, where: str = "") -> tuple[str, list[str]]:

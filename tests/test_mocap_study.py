@@ -10,6 +10,7 @@ independent computations.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -19,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -158,6 +160,37 @@ def test_report_only_remakes_the_summary_and_figures(tmp_path: Path, quick_run: 
         diff = cross_machine.byte_difference((out / name).read_bytes(),
                                              (quick_run / name).read_bytes(), name)
         assert diff is None, diff
+
+
+#: The --quick configuration's regularizers before the velocity-aware regularizer joined it.
+QUICK_BEFORE = ("ssr dot raw", "ssr grassmann raw")
+
+
+def test_a_folder_made_before_the_velocity_aware_regularizer_resumes_and_reports(
+        tmp_path: Path, quick_run: Path, data: Path, capsys) -> None:
+    # Such a folder is the quick run without the velocity-aware rows, arrays and label: its
+    # configuration has today's fields, so its own axes resume it.
+    out = tmp_path / "before"
+    shutil.copytree(quick_run, out)
+    cfg = MocapConfig.from_json((out / "config.json").read_text(encoding="utf-8"))
+    old = dataclasses.replace(cfg, regularizers=QUICK_BEFORE)
+    (out / "config.json").write_text(old.to_json(), encoding="utf-8")
+    rows = store.read_rows(out / "results.csv", realmotion.cells.SCHEMA)
+    kept = [r for r in rows if r["regularizer"] not in realmotion.cells.VELOCITY]
+    assert len(kept) < len(rows)
+    store.write_rows(out / "results.csv", kept, realmotion.cells.SCHEMA)
+    arrays = store.read_npz(out / "arrays.npz")
+    store.write_npz(out / "arrays.npz", {k: v for k, v in arrays.items()
+                                         if "alphabeta" not in k})
+    before = (out / "results.csv").read_bytes()
+    proc = _run([*QUICK, "--resume", "--regularizers", ",".join(QUICK_BEFORE)], out, data)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "results.csv").read_bytes() == before  # nothing left to run
+    summary = (out / "summary.md").read_text(encoding="utf-8")
+    assert "velocity-aware" not in summary and "## Verdicts" in summary
+    # Today's default plan is another configuration: refused, not mixed into it.
+    err = _refused(["--data", str(data), "--quick", "--resume", "--out", str(out)], capsys)
+    assert "different configuration" in err and "regularizers" in err
 
 
 def test_report_only_refuses_an_unfinished_folder(tmp_path: Path, quick_run: Path,
@@ -453,6 +486,76 @@ def test_stored_rows_are_what_the_cells_compute_today() -> None:
     assert not diffs, (
         f"{cross_machine.describe(diffs)}; rerun it with python experiments/mocap_study.py "
         f"--out docs/results/mocap_study --overwrite, then python experiments/docs_numbers.py")
+
+
+def _table(text: str, heading: str) -> list[dict[str, str]]:
+    """The markdown table under ``## heading`` of a summary, as dicts of its cells."""
+    lines = text.split(f"## {heading}\n", 1)[1].splitlines()
+    body = [ln for ln in lines[: next(i for i, ln in enumerate(lines) if ln.startswith("## "))]
+            if ln.startswith("|")]
+    head = [c.strip() for c in body[0].strip("|").split("|")]
+    return [dict(zip(head, [c.strip() for c in ln.strip("|").split("|")], strict=True))
+            for ln in body[2:]]
+
+
+def _ratio_text(values: list[float], baselines: list[float]) -> str:
+    """A paired ratio as the summary prints it, computed here from its definition."""
+    import scipy.stats
+
+    logs = np.log(np.array(values) / np.array(baselines))
+    m = float(np.mean(logs))
+    if logs.size < 2:
+        return f"{math.exp(m):.3f}"
+    half = float(scipy.stats.t.ppf(0.975, logs.size - 1) * np.std(logs, ddof=1)
+                 / math.sqrt(logs.size))
+    return f"{math.exp(m):.3f} [{math.exp(m - half):.3f}, {math.exp(m + half):.3f}]"
+
+
+def test_the_stored_velocity_table_is_recomputed_from_the_rows() -> None:
+    # Every ratio of the velocity-aware table from results.csv alone: the tuned lam, the
+    # best SSR and the pairs by seed found here again, not by the report's code.
+    rows = store.read_rows(STORED / "results.csv", realmotion.cells.SCHEMA)
+    table = _table((STORED / "summary.md").read_text(encoding="utf-8"),
+                   "The velocity-aware regularizer against the tuned model and the best SSR")
+    velocity = set(realmotion.cells.VELOCITY)
+    assert {t["regularizer"] for t in table} == velocity
+    alone = defaultdict(dict)  # (seq, cond, lam) -> seed -> row
+    compared = defaultdict(dict)  # (seq, cond, lam, reg, k) -> seed -> row
+    for r in rows:
+        if r["phase"] == "tune" and r["regularizer"] == "none":
+            alone[(r["sequence"], r["condition"], r["lam"])][r["seed"]] = r
+        elif r["phase"] == "compare":
+            compared[(r["sequence"], r["condition"], r["lam"], r["regularizer"],
+                      r["window"])][r["seed"]] = r
+
+    def tuned(seq, cond):
+        lams = {lam: np.mean([r["dev_mean"] for r in by.values()])
+                for (s, c, lam), by in alone.items() if (s, c) == (seq, cond)}
+        return alone[(seq, cond, min(lams, key=lams.get))]
+
+    def geo(cells, base, col="dev_mean"):
+        return math.exp(np.mean([math.log(cells[k][col] / base[k][col]) for k in cells]))
+
+    def best_ssr(seq, cond):
+        ssr = {key: by for key, by in compared.items() if key[:2] == (seq, cond)
+               and realmotion.cells.REGULARIZERS[key[3]].spec.name == "ssr"}
+        return ssr[min(ssr, key=lambda key: geo(ssr[key], tuned(seq, cond)))]
+
+    assert len(table) == len([k for k in compared if k[3] in velocity]) > 0
+    for t in table:
+        seq, cond, lam, reg = (t["sequence"], t["condition"], float(t["lam"].split()[0]),
+                               t["regularizer"])
+        mine = compared[(seq, cond, lam, reg, 1)]
+        seeds = sorted(mine)
+        for column, base, col in (("to the tuned model", tuned(seq, cond), "dev_mean"),
+                                  ("to the best SSR", best_ssr(seq, cond), "dev_mean"),
+                                  ("3D error, to the tuned model", tuned(seq, cond),
+                                   "shape_err"),
+                                  ("3D error, to the best SSR", best_ssr(seq, cond),
+                                   "shape_err"),
+                                  ("to none, same lam", alone[(seq, cond, lam)], "dev_mean")):
+            expected = _ratio_text([mine[k][col] for k in seeds], [base[k][col] for k in seeds])
+            assert t[column] == expected, (seq, cond, lam, reg, column, t[column], expected)
 
 
 def test_a_cell_that_does_not_amplify_rounding_gets_no_more_tolerance() -> None:

@@ -15,8 +15,10 @@ also of the first's rows):
    for the ratio-against-lam figure.
 2. ``compare``: at the best ``lam`` and at an under-smoothed one, every
    regularizer of the study (SSR dot on the state, both feeds; the
-   Grassmann-consistent SSR on the basis, both feeds; FuseAlpha), windows of
-   the configuration.
+   Grassmann-consistent SSR on the basis, both feeds; FuseAlpha; the
+   velocity-aware geodesic alpha-beta filter, with and without its gate, fed
+   back on the basis and post hoc, :mod:`realmotion.velocity`), windows of
+   the configuration (SSR's only).
 
 docs/real_motion.md says what each regularizer acts on and what the rows mean.
 """
@@ -31,6 +33,8 @@ from typing import NamedTuple
 import numpy as np
 
 from grassmann_ssr import manifold, mocap, selfexpr, theory, toy_recurrent
+from realmotion import velocity
+from realmotion.velocity import VELOCITY, VelocitySpec
 from studykit import store
 from studykit.choices import check_choices
 from studykit.diagnosis import diagnosis_array
@@ -41,8 +45,10 @@ __all__ = [
     "CURVE_REG",
     "CURVE_WINDOW",
     "DIAGNOSIS_LAYOUT",
+    "GAINS_LAYOUT",
     "REGULARIZERS",
     "SCHEMA",
+    "VELOCITY",
     "MocapCell",
     "MocapConfig",
     "best_lams",
@@ -66,7 +72,7 @@ class StudyRegularizer(NamedTuple):
     """A regularizer of the study: what it is, and what of the model's state it acts on
     (``"state"``, the factorization's state; ``"basis"``, its orthonormal basis)."""
 
-    spec: RegularizerSpec
+    spec: RegularizerSpec | VelocitySpec
     acts_on: str
 
 
@@ -83,6 +89,9 @@ REGULARIZERS = {
         RegularizerSpec("ssr", affinity="projection", combine="projector", feed="corrected"),
         "basis"),
     "fuse 0.5": StudyRegularizer(RegularizerSpec("fuse", alpha=0.5), "state"),
+    # The velocity-aware filter needs orthonormal bases: it acts on the read-out basis
+    # (post hoc, on the model alone's read-outs).
+    **{label: StudyRegularizer(spec, "basis") for label, spec in VELOCITY.items()},
 }
 #: The columns of the study's results.csv, and which hold numbers.
 COLUMNS = ("cell_id", "phase", "sequence", "condition", "lam", "regularizer", "window",
@@ -140,7 +149,8 @@ class MocapConfig:
 def quick_config(sequences: tuple[str, ...], digests: tuple[str, ...]) -> MocapConfig:
     """The ``--quick`` smoke configuration: the first 120 frames, two lams, one seed."""
     return MocapConfig(sequences, digests, conditions=("clean", "noise 3%"), lams=(0.3, 0.9),
-                       windows=(8,), regularizers=("ssr dot raw", "ssr grassmann raw"),
+                       windows=(8,),
+                       regularizers=("ssr dot raw", "ssr grassmann raw", "alphabeta gated"),
                        seeds=1, burn=20, frames=120, quick=True)
 
 
@@ -255,10 +265,13 @@ def compare_cells(cfg: MocapConfig, paths: Sequence[str],
             for lam in dict.fromkeys((lam_best, lam_under)):
                 for seed in _seeds(cfg, cond):
                     for reg in cfg.regularizers:
-                        windows = [1] if REGULARIZERS[reg].spec.name == "fuse" else cfg.windows
+                        family = REGULARIZERS[reg].spec.name
+                        windows = cfg.windows if family == "ssr" else [1]
                         for k in windows:
                             drawn = seed == 0 and k in (CURVE_WINDOW, 1)
                             keep = ("deviations",) if drawn else ()
+                            if family == "alphabeta":
+                                keep = (*keep, "gains")  # the tracking index and gains used
                             cells.append(MocapCell("compare", name, path, cond, lam, reg, k,
                                                    seed, cfg.burn, cfg.frames, keep=keep))
     return cells
@@ -303,6 +316,42 @@ def _regularizer(reg: str, window: int) -> selfexpr.StreamingRegularizer | None:
     return None if spec.name == "none" else spec.build(window)
 
 
+#: The values of a velocity-aware cell's ``gains`` array, in order: the tracking index read
+#: from the model alone's stream, the filter's gains alpha and beta, and the steps its gate
+#: clipped (0 without a gate).
+GAINS_LAYOUT = ("tracking_index", "alpha", "beta", "n_gated")
+
+
+def _velocity_run(cell: MocapCell, fr: mocap.Frames, spec: VelocitySpec
+                  ) -> tuple[toy_recurrent.RunResult | None, np.ndarray, np.ndarray, np.ndarray]:
+    """The velocity-aware filter's run: ``(result of the fed-back run or None, read-outs,
+    deviations, gains)``.
+
+    The model alone runs first at the cell's memory: its read-outs after the burn-in give
+    the tracking index (no truth), and post hoc they are what the filter smooths.
+    """
+    P = fr.truth.shape[1]
+    alone = toy_recurrent.run(
+        toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam, rng=cell.seed), fr,
+        keep_readouts=True, keep_states=spec.placement == "post hoc", keep_weights=False)
+    burn = max(min(cell.burn, len(alone.readouts) - velocity.MIN_FRAMES), 0)
+    index = velocity.tracking_index_from_stream(alone.readouts[burn:])
+    filt = spec.build(index)
+    if spec.placement == "post hoc":
+        start = velocity.full_rank_from(alone.states)
+        readouts = velocity.post_hoc(alone.readouts, alone.updated, start, filt)
+        dev = manifold.dist_proj(readouts, fr.truth)
+        res = None
+    else:
+        model = toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam,
+                                              regularize_on="basis", rng=cell.seed)
+        res = toy_recurrent.run(model, fr, regularizer=filt, keep_readouts=True,
+                                keep_weights=False)
+        readouts, dev = res.readouts, np.asarray(res.deviations)
+    gains = np.array([index, filt.alpha, filt.beta, filt.n_gated], dtype=np.float64)
+    return res, readouts, dev, gains
+
+
 def cell_frames(cell: MocapCell) -> mocap.Frames:
     """The frames a cell streams: its sequence under its condition and seed."""
     return _frames(cell.path, cell.condition, cell.seed, cell.frames)
@@ -317,13 +366,19 @@ def run_cell(cell: MocapCell, frames: mocap.Frames | None = None
     """
     fr = cell_frames(cell) if frames is None else frames
     P = fr.truth.shape[1]
-    model = toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam,
-                                          regularize_on=REGULARIZERS[cell.reg].acts_on,
-                                          rng=cell.seed)
-    res = toy_recurrent.run(model, fr, regularizer=_regularizer(cell.reg, cell.window),
-                            keep_readouts=True)
-    dev = np.asarray(res.deviations)
-    shape = shape_errors(res.readouts, fr.truth, fr.params["shape_factors"])
+    spec = REGULARIZERS[cell.reg].spec
+    gains = None
+    if isinstance(spec, VelocitySpec):
+        res, readouts, dev, gains = _velocity_run(cell, fr, spec)
+        n_degenerate = 0 if res is None else int(res.n_degenerate)
+    else:
+        model = toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam,
+                                              regularize_on=REGULARIZERS[cell.reg].acts_on,
+                                              rng=cell.seed)
+        res = toy_recurrent.run(model, fr, regularizer=_regularizer(cell.reg, cell.window),
+                                keep_readouts=True)
+        readouts, dev, n_degenerate = res.readouts, np.asarray(res.deviations), res.n_degenerate
+    shape = shape_errors(readouts, fr.truth, fr.params["shape_factors"])
     tail = slice(min(cell.burn, dev.size - 1), None)
     steps = manifold.dist_proj(fr.truth[1:], fr.truth[:-1])[tail]
     row = {
@@ -335,13 +390,15 @@ def run_cell(cell: MocapCell, frames: mocap.Frames | None = None
         "shape_err": float(np.mean(shape[tail])),
         # The truth's own speed, RMS over the frames after the burn-in (the law's v).
         "truth_speed": float(np.sqrt(np.mean(np.square(steps)))) if steps.size else 0.0,
-        "n_degenerate": int(res.n_degenerate),
+        "n_degenerate": int(n_degenerate),
     }
     arrays: dict[str, np.ndarray] = {}
     if "deviations" in cell.keep:
         arrays["deviations"] = dev
     if "diagnosis" in cell.keep:
-        arrays["diagnosis"] = _diagnosis(res.readouts[tail])
+        arrays["diagnosis"] = _diagnosis(readouts[tail])
+    if "gains" in cell.keep and gains is not None:
+        arrays["gains"] = gains
     return row, arrays
 
 

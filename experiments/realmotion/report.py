@@ -8,7 +8,10 @@ paired over seeds, and the reported ratio is their geometric mean with a 95 %
 Student-t interval (:func:`studykit.stats.paired_ratio`; a clean sequence is
 deterministic and has one run, hence no interval). Two baselines matter: the
 model alone at the same ``lam`` (what SSR changes in that model) and the model
-alone at its best ``lam`` (the tuned baseline: whether SSR beats tuning).
+alone at its best ``lam`` (the tuned baseline: whether SSR beats tuning). The
+velocity-aware regularizer (:mod:`realmotion.velocity`) has a table of its own
+(:func:`velocity_comparisons`), against the tuned model and against the best
+SSR of each setting, paired the same way.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ from realmotion.cells import (
     CURVE_REG,
     CURVE_WINDOW,
     DIAGNOSIS_LAYOUT,
+    GAINS_LAYOUT,
     REGULARIZERS,
     SCHEMA,
+    VELOCITY,
     MocapConfig,
     best_lams,
     under_smoothed,
@@ -39,8 +44,9 @@ from studykit.diagnosis import diagnosis_values
 from studykit.stats import Ratio, paired_ratio
 from studykit.store import md_table
 
-__all__ = ["Agreement", "Comparison", "Setting", "agreement", "comparisons",
-           "predicted_from_stream", "predicted_from_truth", "settings", "verdict_lines",
+__all__ = ["Agreement", "Comparison", "Setting", "VelocityComparison", "agreement",
+           "comparisons", "predicted_from_stream", "predicted_from_truth", "settings",
+           "velocity_comparisons", "velocity_counts", "velocity_lines", "verdict_lines",
            "write_report"]
 
 VERDICTS = "Verdicts"
@@ -141,7 +147,9 @@ def comparisons(rows: Sequence[dict], arrays: Mapping[str, Mapping[str, np.ndarr
             none[(r["sequence"], r["condition"], r["lam"])][int(r["seed"])] = r
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
-        if r["phase"] == "compare":
+        # The velocity-aware regularizer has its own table (velocity_comparisons): the
+        # feedback law has no filter for it.
+        if r["phase"] == "compare" and r["regularizer"] not in VELOCITY:
             groups[(r["sequence"], r["condition"], r["lam"], r["regularizer"],
                     int(r["window"]))].append(r)
     out = []
@@ -218,7 +226,7 @@ def settings(comps: Sequence[Comparison]) -> list[Setting]:
         under = [c for c in mine if c.which == "under"]
         lam_under = under[0].lam if under else lam_best
         ssr = [c for c in mine if _is_ssr(c)]
-        fuse = [c for c in mine if not _is_ssr(c) and c.which == "best"]
+        fuse = [c for c in mine if REGULARIZERS[c.reg].spec.name == "fuse" and c.which == "best"]
         out.append(Setting(
             *key, lam_best, lam_under,
             min(ssr, key=lambda c: _order(c.to_tuned), default=None),
@@ -284,6 +292,107 @@ def agreement(comps: Sequence[Comparison], attr: str,
                      float(np.exp(np.median([abs(math.log(p / m)) for p, m in pairs]))))
 
 
+@dataclass
+class VelocityComparison:
+    """The velocity-aware regularizer at one memory: against the model alone at that memory,
+    the tuned model and the best SSR of its setting (each paired by seed)."""
+
+    sequence: str
+    condition: str
+    lam: float
+    which: str  # "best" or "under": the memory's role
+    reg: str  # a label of realmotion.velocity.VELOCITY
+    to_same: Ratio  # mean deviation over the model alone at the same lam
+    to_tuned: Ratio  # ... over the model alone at its best lam
+    to_ssr: Ratio  # ... over the setting's best SSR (Setting.ssr_vs_tuned), n/a without one
+    shape_tuned: Ratio  # the 3D error over the tuned model's
+    shape_ssr: Ratio  # the 3D error over the best SSR's
+    tracking_index: float  # the index read from the stream (geometric mean over seeds)
+    alpha: float  # the filter's position gain (mean over seeds)
+    n_gated: int  # steps the gate clipped, summed over seeds
+
+
+def _pair_or_none(cells: Sequence[dict], base: Mapping[int, dict] | None, col: str) -> Ratio:
+    """:func:`_pair`, or no ratio at all (not a failed one) without a baseline."""
+    return Ratio(math.nan, math.nan, math.nan, 0) if base is None else _pair(cells, base, col)
+
+
+def velocity_comparisons(rows: Sequence[dict], arrays: Mapping[str, Mapping[str, np.ndarray]],
+                         best: Mapping[tuple[str, str], float] | None = None,
+                         sets: Sequence[Setting] | None = None) -> list[VelocityComparison]:
+    """Every compare-phase setting of a velocity-aware regularizer, in the rows' order.
+
+    ``best`` is :func:`realmotion.cells.best_lams` of ``rows`` and ``sets``
+    :func:`settings` of its :func:`comparisons` (each computed if not given);
+    the best SSR of a setting is its SSR of least ratio to the tuned model.
+    """
+    best = best_lams(rows) if best is None else best
+    sets = settings(comparisons(rows, arrays, best)) if sets is None else sets
+    by_seed: dict[tuple, dict[int, dict]] = defaultdict(dict)
+    for r in rows:
+        by_seed[(r["phase"], r["sequence"], r["condition"], r["lam"], r["regularizer"],
+                 int(r["window"]))][int(r["seed"])] = r
+    ssr_of = {(st.sequence, st.condition): st.ssr_vs_tuned for st in sets}
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        if r["phase"] == "compare" and r["regularizer"] in VELOCITY:
+            groups[(r["sequence"], r["condition"], r["lam"], r["regularizer"])].append(r)
+    out = []
+    for (seq, cond, lam, reg), cells in groups.items():
+        lam_best = best[(seq, cond)]
+        same = by_seed[("tune", seq, cond, lam, "none", 1)]
+        tuned = by_seed[("tune", seq, cond, lam_best, "none", 1)]
+        c = ssr_of.get((seq, cond))
+        ssr = None if c is None else by_seed[("compare", seq, cond, c.lam, c.reg, c.window)]
+
+        gains = [dict(zip(GAINS_LAYOUT, arrays[r["cell_id"]]["gains"], strict=True))
+                 for r in cells]
+        out.append(VelocityComparison(
+            seq, cond, lam, "best" if lam == lam_best else "under", reg,
+            _pair(cells, same, "dev_mean"), _pair(cells, tuned, "dev_mean"),
+            _pair_or_none(cells, ssr, "dev_mean"), _pair(cells, tuned, "shape_err"),
+            _pair_or_none(cells, ssr, "shape_err"),
+            _geomean([g["tracking_index"] for g in gains]),
+            float(np.mean([g["alpha"] for g in gains])),
+            int(sum(g["n_gated"] for g in gains))))
+    return out
+
+
+def velocity_counts(vcomps: Sequence[VelocityComparison]) -> dict[str, int]:
+    """``settings``: the (sequence, condition) pairs with a velocity-aware run;
+    ``beats_tuned`` and ``beats_ssr``: those where one of its variants, at either lam, beats
+    the tuned model or the setting's best SSR by more than the margin with confidence."""
+    keys = list(dict.fromkeys((v.sequence, v.condition) for v in vcomps))
+
+    def count(attr: str) -> int:
+        return sum(any(_beats(getattr(v, attr)) for v in vcomps
+                       if (v.sequence, v.condition) == key) for key in keys)
+
+    return {"settings": len(keys), "beats_tuned": count("to_tuned"),
+            "beats_ssr": count("to_ssr")}
+
+
+def velocity_lines(vcomps: Sequence[VelocityComparison]) -> list[str]:
+    """The terminal's lines on the velocity-aware regularizer: in how many settings a
+    variant beats the tuned model and the best SSR (:func:`velocity_counts`), and its
+    least ratio to the tuned model."""
+    if not vcomps:
+        return []
+    n = velocity_counts(vcomps)
+    by = f"by more than {1 - MARGIN:.0%}"
+    least = min(vcomps, key=lambda v: _order(v.to_tuned))
+    return [f"alpha-beta beats the tuned model {by} in {n['beats_tuned']} of {n['settings']} "
+            f"settings, the best SSR in {n['beats_ssr']} of {n['settings']}",
+            f"alpha-beta's best / tuned model: {least.to_tuned.fmt()} ({least.sequence} "
+            f"{least.condition}, {least.reg}, lam {least.lam:g})"]
+
+
+def _velocity_row(v: VelocityComparison) -> list[str]:
+    return [v.sequence, v.condition, f"{v.lam:g} ({v.which})", v.reg, _f(v.tracking_index),
+            _f(v.alpha, ".2f"), v.to_same.fmt(), v.to_tuned.fmt(), v.to_ssr.fmt(),
+            v.shape_tuned.fmt(), v.shape_ssr.fmt(), str(v.n_gated)]
+
+
 def _setting_row(s: Setting) -> list[str]:
     def cell(c: Comparison | None, attr: str) -> list[str]:
         return ["n/a", ""] if c is None else [getattr(c, attr).fmt(), _where(c)]
@@ -292,6 +401,26 @@ def _setting_row(s: Setting) -> list[str]:
              else ["n/a (no shorter lam)", ""])
     return [s.sequence, s.condition, f"{s.lam_best:g}", *cell(s.ssr_vs_tuned, "to_tuned"),
             f"{s.lam_under:g}", *under, cell(s.fuse_vs_tuned, "to_tuned")[0]]
+
+
+def _velocity_section(vcomps: Sequence[VelocityComparison]) -> list[str]:
+    if not vcomps:
+        return []
+    return [
+        "## The velocity-aware regularizer against the tuned model and the best SSR", "",
+        "The geodesic alpha-beta filter (grassmann_ssr.alphabeta), without and with its "
+        "innovation gate (threshold 3), fed back (in the model's loop, on its read-out basis) "
+        "or post hoc (over the model alone's read-outs), at the best and the under-smoothed "
+        "lam. Its gains: the constant-velocity Kalman filter's for the tracking index read "
+        "from the model alone's read-out stream at that lam (no truth; docs/real_motion.md). "
+        "The best SSR: the setting's SSR of least ratio to the tuned model (the table above; "
+        "picked on the truth, as the tuned model is). 3D error: its ratio to the tuned "
+        "model's and to the best SSR's. Gated: the steps the gate clipped, over the seeds.",
+        "",
+        md_table(["sequence", "condition", "lam", "regularizer", "tracking index", "alpha",
+                  "to none, same lam", "to the tuned model", "to the best SSR",
+                  "3D error, to the tuned model", "3D error, to the best SSR", "gated"],
+                 [_velocity_row(v) for v in vcomps]), ""]
 
 
 def _f(x: float, spec: str = ".3g") -> str:
@@ -304,6 +433,8 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
     arrays = store.read_arrays(out)
     best = best_lams(rows)
     comps = comparisons(rows, arrays, best)
+    sets = settings(comps)
+    vcomps = velocity_comparisons(rows, arrays, best, sets)
     made = _figures(rows, arrays, best, cfg, out / "figures") if figures else []
     tune = defaultdict(list)
     for r in rows:
@@ -320,7 +451,7 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
         "Deviation: mean dist_proj(read-out, truth) after the burn-in; 3D error: the mean "
         "normalised error of the shape after the best linear alignment (docs/real_motion.md). "
         "Ratios: paired geometric means over seeds with 95 % Student-t intervals.", "",
-        f"## {VERDICTS}", "", "```", *verdict_lines(comps), "```", "",
+        f"## {VERDICTS}", "", "```", *verdict_lines(comps), *velocity_lines(vcomps), "```", "",
         "## Per setting: SSR against the tuned and the under-smoothed model", "",
         "Each SSR variant and window at the best and the under-smoothed lam; shown is the "
         "one with the least ratio (a minimum over several ratios: read its interval as that "
@@ -328,7 +459,8 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
         md_table(["sequence", "condition", "best lam", "SSR's best / tuned model", "that SSR",
              "under-smoothed lam", "SSR's best / model at that lam", "that SSR",
              "FuseAlpha(0.5) / tuned model"],
-            [_setting_row(s) for s in settings(comps)]), "",
+            [_setting_row(s) for s in sets]), "",
+        *_velocity_section(vcomps),
         "## The feedback law against the measurement, per condition", "",
         "Rows: the compared settings with a prediction (from the stream: where the "
         "diagnostic could tell). Sign right: the prediction and the measured MSD ratio on the "
