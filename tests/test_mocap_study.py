@@ -185,7 +185,10 @@ def test_a_folder_made_before_the_velocity_aware_regularizer_resumes_and_reports
     before = (out / "results.csv").read_bytes()
     proc = _run([*QUICK, "--resume", "--regularizers", ",".join(QUICK_BEFORE)], out, data)
     assert proc.returncode == 0, proc.stderr
-    assert (out / "results.csv").read_bytes() == before  # nothing left to run
+    # Nothing was left to run: the rows are the very bytes they were.
+    diff = cross_machine.byte_difference((out / "results.csv").read_bytes(), before,
+                                         "results.csv")
+    assert diff is None, diff
     summary = (out / "summary.md").read_text(encoding="utf-8")
     assert "velocity-aware" not in summary and "## Verdicts" in summary
     # Today's default plan is another configuration: refused, not mixed into it.
