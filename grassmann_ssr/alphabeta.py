@@ -323,15 +323,18 @@ class GeodesicAlphaBeta:
         elif self._steps == 1 and self.beta > 0:
             # Step 2, the two-point start: the estimate is the observation, reached along the
             # geodesic from the first one, and the velocity that geodesic's own at its end.
-            L = log(self._U, x)
-            U_new, V_new = exp(self._U, L), transport(self._U, L, L)
+            # Every argument below is valid by construction (x was checked on
+            # admission, the rest are this filter's own outputs): no re-validation.
+            L = log(self._U, x, check=False)
+            U_new = exp(self._U, L, check=False)
+            V_new = transport(self._U, L, L, check=False)
             weights = np.array([0.0, 1.0])
         else:
             # Step 1 of the recursion: predict along the velocity's geodesic.
-            P = exp(self._U, self._V)
-            V_P = transport(self._U, self._V, self._V)
+            P = exp(self._U, self._V, check=False)
+            V_P = transport(self._U, self._V, self._V, check=False)
             # Step 2: the innovation, and the gate's weight on it.
-            E = log(P, x)
+            E = log(P, x, check=False)
             innov = float(np.linalg.norm(E))
             w = 1.0
             if self.gate is not None:
@@ -341,8 +344,8 @@ class GeodesicAlphaBeta:
             # Step 3: correct by a geodesic step; both V_P and E live at P, so their
             # combination is carried to the new estimate along the correction's geodesic.
             aE = self.alpha * E
-            U_new = exp(P, aE)
-            V_new = transport(P, aE, V_P + self.beta * E)
+            U_new = exp(P, aE, check=False)
+            V_new = transport(P, aE, V_P + self.beta * E, check=False)
             a = self.alpha * w
             weights = np.array([1.0 - a, a])
         # Rounding leaves V_new horizontal to ~eps only; one projection keeps U^T V = 0 from

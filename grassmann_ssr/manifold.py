@@ -779,12 +779,16 @@ def dist(
 # ---------------------------------------------------------------------------
 
 
-def _check_tangent(U: Array, H: Array, name: str) -> None:
+def _check_tangent_shape(U: Array, H: Array, name: str) -> None:
     if H.shape[-2:] != U.shape[-2:]:
         raise ValueError(
             f"{name}: expected shape (..., {U.shape[-2]}, {U.shape[-1]}), got {H.shape}"
         )
     _check_same_n(U, H, "U", name)
+
+
+def _check_tangent(U: Array, H: Array, name: str) -> None:
+    _check_tangent_shape(U, H, name)
     # A tangent vector satisfies U^T H = 0; allow rounding relative to |H|.
     UtH = np.abs(_mT(U) @ H)
     bound = np.sqrt(np.finfo(np.float64).eps) * np.maximum(1.0, np.abs(H).max())
@@ -795,7 +799,7 @@ def _check_tangent(U: Array, H: Array, name: str) -> None:
         )
 
 
-def exp(U: ArrayLike, H: ArrayLike) -> Array:
+def exp(U: ArrayLike, H: ArrayLike, *, check: bool = True) -> Array:
     """Riemannian exponential of G(n, r) in the orthonormal-basis representation.
 
     Parameters
@@ -804,6 +808,14 @@ def exp(U: ArrayLike, H: ArrayLike) -> Array:
         Orthonormal bases.
     H : array_like, shape (..., n, r)
         Tangent vectors at ``U`` (``U^T H = 0``).
+    check : bool, optional
+        True (default): validate the arguments (``U`` orthonormal, ``H`` finite
+        and tangent at ``U``). False: skip that validation, for a caller whose
+        arguments are valid by construction (a filter feeding this function its
+        own outputs, step after step). The contract is then the caller's;
+        otherwise the result is unspecified (the inputs are still never
+        modified). Shapes are checked either way, and the values are the same
+        bits as with ``check=True``.
 
     Returns
     -------
@@ -825,9 +837,14 @@ def exp(U: ArrayLike, H: ArrayLike) -> Array:
     array([[0.],
            [1.]])
     """
-    Ub = check_basis(U, "U")
-    Hb = _as_matrix_stack(H, "H")
-    _check_tangent(Ub, Hb, "H")
+    if check:
+        Ub = check_basis(U, "U")
+        Hb = _as_matrix_stack(H, "H")
+        _check_tangent(Ub, Hb, "H")
+    else:
+        Ub = _as_matrix_stack(U, "U", check_finite=False)
+        Hb = _as_matrix_stack(H, "H", check_finite=False)
+        _check_tangent_shape(Ub, Hb, "H")
     return _exp(Ub, Hb)
 
 
@@ -843,13 +860,21 @@ def _exp(U: Array, H: Array) -> Array:
     return W @ Zt
 
 
-def log(U1: ArrayLike, U2: ArrayLike) -> Array:
+def log(U1: ArrayLike, U2: ArrayLike, *, check: bool = True) -> Array:
     """Riemannian logarithm: the tangent ``H`` at ``U1`` with ``exp(U1, H) = span(U2)``.
 
     Parameters
     ----------
     U1, U2 : array_like, shape (..., n, r)
         Orthonormal bases of equal rank.
+    check : bool, optional
+        True (default): validate the arguments (``U1`` and ``U2`` orthonormal
+        and finite). False: skip that validation, for a caller whose arguments
+        are valid by construction (a filter feeding this function its own
+        outputs, step after step). The contract is then the caller's; otherwise
+        the result is unspecified (the inputs are still never modified). Shapes
+        are checked either way, and the values are the same bits as with
+        ``check=True``.
 
     Returns
     -------
@@ -883,8 +908,12 @@ def log(U1: ArrayLike, U2: ArrayLike) -> Array:
     >>> bool(np.allclose(exp(U1, H), U2))
     True
     """
-    A = check_basis(U1, "U1")
-    B = check_basis(U2, "U2")
+    if check:
+        A = check_basis(U1, "U1")
+        B = check_basis(U2, "U2")
+    else:
+        A = _as_matrix_stack(U1, "U1", check_finite=False)
+        B = _as_matrix_stack(U2, "U2", check_finite=False)
     _check_same_n(A, B, "U1", "U2")
     _check_same_r(A, B, "U1", "U2")
     return _log(A, B)
@@ -965,7 +994,9 @@ def geodesic(U1: ArrayLike, U2: ArrayLike, t: ArrayLike) -> Array:
     return _exp(np.broadcast_to(A, tH.shape), tH)
 
 
-def transport(U: ArrayLike, H: ArrayLike, Delta: ArrayLike, t: ArrayLike = 1.0) -> Array:
+def transport(
+    U: ArrayLike, H: ArrayLike, Delta: ArrayLike, t: ArrayLike = 1.0, *, check: bool = True
+) -> Array:
     """Parallel transport of ``Delta`` along the geodesic ``s -> exp(U, s H)``, from 0 to ``t``.
 
     Parameters
@@ -983,6 +1014,14 @@ def transport(U: ArrayLike, H: ArrayLike, Delta: ArrayLike, t: ArrayLike = 1.0) 
         An array broadcasts with the leading (stack) axes of the other
         arguments: one parameter per problem of a stack, or, for one
         problem, one transport per parameter.
+    check : bool, optional
+        True (default): validate the arguments (``U`` orthonormal, ``H`` and
+        ``Delta`` finite and tangent at ``U``; ``t`` is checked either way).
+        False: skip that validation, for a caller whose arguments are valid by
+        construction (a filter feeding this function its own outputs, step
+        after step). The contract is then the caller's; otherwise the result is
+        unspecified (the inputs are still never modified). Shapes are checked
+        either way, and the values are the same bits as with ``check=True``.
 
     Returns
     -------
@@ -1034,11 +1073,18 @@ def transport(U: ArrayLike, H: ArrayLike, Delta: ArrayLike, t: ArrayLike = 1.0) 
            [0.],
            [1.]])
     """
-    Ub = check_basis(U, "U")
-    Hb = _as_matrix_stack(H, "H")
-    _check_tangent(Ub, Hb, "H")
-    Db = _as_matrix_stack(Delta, "Delta")
-    _check_tangent(Ub, Db, "Delta")
+    if check:
+        Ub = check_basis(U, "U")
+        Hb = _as_matrix_stack(H, "H")
+        _check_tangent(Ub, Hb, "H")
+        Db = _as_matrix_stack(Delta, "Delta")
+        _check_tangent(Ub, Db, "Delta")
+    else:
+        Ub = _as_matrix_stack(U, "U", check_finite=False)
+        Hb = _as_matrix_stack(H, "H", check_finite=False)
+        _check_tangent_shape(Ub, Hb, "H")
+        Db = _as_matrix_stack(Delta, "Delta", check_finite=False)
+        _check_tangent_shape(Ub, Db, "Delta")
     _check_same_n(Hb, Db, "H", "Delta")
     tt = np.asarray(t, dtype=np.float64)
     if not np.all(np.isfinite(tt)):

@@ -1199,6 +1199,42 @@ def test_dist_proj_unchecked_equals_checked(n, p, q, seed):
     np.testing.assert_array_equal(M.dist_proj(U1[0], U2[0], check=False), d[0])
 
 
+@given(n=st.integers(2, 9), r=st.integers(1, 9), seed=st.integers(0, 2**32 - 1))
+@settings(max_examples=40)
+def test_exp_log_transport_unchecked_equal_checked(n, r, seed):
+    # check=False skips only the validation: the same bits, stacked or not.
+    assume(r < n)
+    rng = np.random.default_rng(seed)
+    U, X = M.random_point(n, r, size=3, rng=rng), M.random_point(n, r, size=3, rng=rng)
+    H = M.log(U, X)
+    D = M.project_tangent(U, rng.standard_normal((3, n, r)))
+    np.testing.assert_array_equal(M.log(U, X, check=False), H)
+    np.testing.assert_array_equal(M.exp(U, H, check=False), M.exp(U, H))
+    np.testing.assert_array_equal(M.transport(U, H, D, 0.3, check=False),
+                                  M.transport(U, H, D, 0.3))
+    np.testing.assert_array_equal(M.exp(U[0], H[0], check=False), M.exp(U, H)[0])
+
+
+def test_exp_log_transport_check_by_default_and_check_shapes_unchecked():
+    U, H = np.eye(3)[:, :1], np.array([[0.0], [0.5], [0.0]])
+    with pytest.raises(ValueError, match=r"U: expected orthonormal columns"):
+        M.exp(2 * U, H)
+    with pytest.raises(ValueError, match=r"H: expected a tangent vector at U"):
+        M.transport(U, U, H)
+    with pytest.raises(ValueError, match=r"U2: expected finite entries"):
+        M.log(U, np.full((3, 1), np.nan))
+    M.exp(2 * U, H, check=False)  # the caller's contract: no check, no error
+    M.transport(U, U, H, check=False)
+    with pytest.raises(ValueError, match=r"H: expected shape \(\.\.\., 3, 1\)"):
+        M.exp(U, np.zeros((3, 2)), check=False)
+    with pytest.raises(ValueError, match=r"Delta: expected shape \(\.\.\., 3, 1\)"):
+        M.transport(U, H, np.zeros((4, 1)), check=False)
+    with pytest.raises(ValueError, match=r"U1, U2: expected equal ranks"):
+        M.log(U, np.eye(3)[:, :2], check=False)
+    with pytest.raises(ValueError, match=r"t: expected finite values"):
+        M.transport(U, H, H, np.nan, check=False)
+
+
 def test_dist_proj_checks_by_default_and_checks_shapes_unchecked():
     U = np.eye(3)[:, :1]
     with pytest.raises(ValueError, match=r"U1: expected orthonormal columns"):
