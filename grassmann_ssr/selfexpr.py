@@ -23,7 +23,7 @@ Public API
 ----------
 affinity, ssr, combine_window
     The batch window operator.
-SSR, FuseAlpha, Identity
+SSR, FuseAlpha, FixedWindow, Identity
     Streaming regularizers sharing one protocol: ``reset()``,
     ``step(state) -> state``, ``last_weights``, ``n_degenerate``.
 StreamingRegularizer
@@ -84,6 +84,7 @@ __all__ = [
     "SSR",
     "SSR_PARAMETERS",
     "AffinityInfo",
+    "FixedWindow",
     "FuseAlpha",
     "Identity",
     "SSRResult",
@@ -848,6 +849,125 @@ class FuseAlpha(_Streaming):
         self._prev = prev.copy() if prev is out else prev
         self.last_weights = weights
         return out
+
+
+class FixedWindow(_Streaming):
+    """A window of raw states combined with fixed weights: ``Shat_t = sum_j g_j S_(t-j)``.
+
+    The causal FIR filter ``g`` applied to the stream of states, e.g. the
+    convex-frontier ramp of :func:`grassmann_ssr.frontier.ramp_filter` (whose
+    ``b`` are the taps) or the line fit of
+    :func:`grassmann_ssr.frontier.line_fit_filter`: SSR with the weights fixed
+    in advance instead of computed from an affinity.
+
+    Parameters
+    ----------
+    taps : array_like, shape (m,)
+        ``g_0`` (the current state's weight) to ``g_(m-1)`` (the oldest's),
+        finite, ``m >= 1``, every partial sum ``g_0 + ... + g_j`` positive.
+    combine : {"linear", "projector"}, optional
+        As in :func:`combine_window`: the linear combination (the paper's), or
+        the weighted extrinsic mean (bases only, taps ``>= 0``).
+
+    Attributes
+    ----------
+    taps : ndarray, shape (m,)
+        The taps as given (float64, read-only).
+    last_weights : ndarray or None
+        The weights of the last step over the window, oldest first.
+    n_degenerate : int
+        Always 0.
+
+    Raises
+    ------
+    TypeError
+        ``taps`` not real numbers.
+    ValueError
+        ``taps`` empty, not one-dimensional or not finite, a partial sum
+        ``<= 0``, negative taps with ``combine="projector"``, an unknown
+        ``combine``.
+
+    Notes
+    -----
+    While fewer than ``m`` states have been seen (the first ``m - 1``
+    steps), the first ``w`` taps are used, rescaled to unit sum, so every
+    output has unit DC gain (a static stream passes unchanged); from then on
+    the taps, rescaled by their sum. The window keeps the raw states (the
+    ``"raw"`` feed): the regularizer is the linear filter ``b = g``, ``a = [1]``
+    of ``docs/theory.md`` (Propositions T1, T11). Arithmetic in float64; the
+    result has the dtype of the first state.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> f = FixedWindow([0.5, 0.3, 0.2])
+    >>> [float(f.step(np.array([x]))[0]) for x in (1.0, 2.0, 3.0, 4.0)]
+    [1.0, 1.625, 2.3, 3.3]
+    >>> f.last_weights.tolist()
+    [0.2, 0.3, 0.5]
+    """
+
+    def __init__(self, taps: ArrayLike, *, combine: str = "linear") -> None:
+        super().__init__()
+        g = real_array(taps, "taps").astype(np.float64)
+        if g.ndim != 1 or g.size == 0:
+            raise ValueError(f"taps: expected a non-empty 1-D array, got shape {g.shape}")
+        if not np.all(np.isfinite(g)):
+            raise ValueError("taps: expected finite weights, got NaN or Inf")
+        partial = np.cumsum(g)
+        if not np.all(partial > 0):
+            j = int(np.argmax(partial <= 0))
+            raise ValueError(f"taps: expected every partial sum g_0 + ... + g_j > 0 (unit DC "
+                             f"gain during warm-up), got {partial[j]!r} at j = {j}")
+        self.combine = choice(combine, COMBINES, "combine")
+        if self.combine == "projector" and np.any(g < 0):
+            raise ValueError("taps: combine='projector' expects non-negative taps, got "
+                             f"min {g.min()!r}")
+        g.flags.writeable = False
+        self.taps = g
+        self._window: list[Array] = []
+
+    def __repr__(self) -> str:
+        return f"FixedWindow(taps={self.taps.tolist()!r}, combine={self.combine!r})"
+
+    def reset(self) -> None:
+        """Forget the window."""
+        super().reset()
+        self._window = []
+
+    def step(self, state: ArrayLike) -> Array:
+        """Combine ``state`` with the previous ``m - 1`` raw states.
+
+        Parameters
+        ----------
+        state : array_like, shape state_shape
+            The current state (a basis (n, r) with ``combine="projector"``).
+
+        Returns
+        -------
+        ndarray, shape state_shape
+            A new array of the first state's dtype.
+
+        Raises
+        ------
+        ValueError
+            Shape change mid-stream, NaN or Inf, a non-basis with
+            ``combine="projector"``; the regularizer is then left exactly as
+            it was.
+        """
+        x = self._check_state(state)
+        if not np.all(np.isfinite(x)):
+            self._reject_non_finite(x)
+        window = [*self._window[-(self.taps.size - 1):], np.array(x, copy=True)] \
+            if self.taps.size > 1 else [np.array(x, copy=True)]
+        w = self.taps[: len(window)][::-1]
+        w = w / w.sum()
+        out = combine_window(np.stack(window), w[None], combine=self.combine)[0]
+        # Commit (nothing below can fail).
+        self._shape, self._dtype = x.shape, x.dtype
+        self._window = window
+        self.last_weights = w
+        return out.astype(x.dtype)
 
 
 class _RingPositions(NamedTuple):

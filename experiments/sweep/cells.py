@@ -168,8 +168,30 @@ def make_cell_trajectory(cell: Cell) -> trajectories.Trajectory:
     )
 
 
-def _open_loop(traj: trajectories.Trajectory, reg) -> tuple[np.ndarray, list]:
-    """Regularize the observed states directly; returns deviations and weights."""
+def along_track_lag(estimates: np.ndarray, truth: np.ndarray) -> float:
+    """The lag of the estimates behind the truth, in frames, over the second half.
+
+    At each frame ``t`` of the second half (``t >= T // 2``, the frames of
+    ``msd_tail``): the error ``E_t = log_(U*(t))(span of estimate t)`` projected on
+    the truth's last step, ``D_t = log_(U*(t))(U*(t - 1))``, as
+    ``<E_t, D_t> / ||D_t||^2``; the mean over those frames. On a truth at constant
+    speed the linearised estimate is ``U*(t - L)`` plus noise (docs/theory.md, T1),
+    so this measures ``L`` directly; the noise averages out. NaN for a truth that
+    does not move.
+    """
+    h = truth.shape[0] // 2
+    if h < 1:
+        return math.nan
+    E = manifold.log(truth[h:], manifold.orthonormalize(estimates[h:]))
+    D = manifold.log(truth[h:], truth[h - 1 : -1])
+    step2 = np.einsum("tij,tij->t", D, D)
+    if not np.all(step2 > 0):
+        return math.nan
+    return float(np.mean(np.einsum("tij,tij->t", E, D) / step2))
+
+
+def _open_loop(traj: trajectories.Trajectory, reg) -> tuple[np.ndarray, list, np.ndarray]:
+    """Regularize the observed states directly; deviations, weights and the outputs."""
     reg.reset()
     outs = np.empty_like(traj.truth)
     weights: list = []
@@ -183,20 +205,22 @@ def _open_loop(traj: trajectories.Trajectory, reg) -> tuple[np.ndarray, list]:
         weights.append(None if reg.last_weights is None else np.array(reg.last_weights))
     # A linear combination of bases is not orthonormal: measure its span (one
     # batched QR after the loop; the regularizer itself saw the raw combination).
-    return manifold.dist_proj(manifold.orthonormalize(outs), traj.truth), weights
+    return manifold.dist_proj(manifold.orthonormalize(outs), traj.truth), weights, outs
 
 
-def _closed_loop(cell: Cell, traj: trajectories.Trajectory, reg) -> toy_recurrent.RunResult:
+def _closed_loop(cell: Cell, traj: trajectories.Trajectory, reg,
+                 keep_readouts: bool = False) -> toy_recurrent.RunResult:
     fr = trajectories.frames(
         traj, TOKENS_PER_FRAME, TOKEN_NOISE, rng=cell.seed + 1_000_003, source="observed"
     )
     # Both models start in the truth U*(0): the sweep measures drift away from a
     # correct state, not the convergence transient from a random one (which a
     # long-memory regularizer slows down; docs/testbed.md measures it separately).
-    gamma = dict(cell.extras).get("gamma")
+    extras = dict(cell.extras)
     model = sweep.law_cells.make_model(cell.loop, cell.n, cell.r, traj.truth[0], cell.seed,
-                                       gamma)
-    return toy_recurrent.run(model, fr, regularizer=reg, truth=traj.truth)
+                                       extras.get("gamma"), extras.get("temperature"))
+    return toy_recurrent.run(model, fr, regularizer=reg, truth=traj.truth,
+                             keep_readouts=keep_readouts)
 
 
 @dataclass(frozen=True)
@@ -225,14 +249,19 @@ def simulate(cell: Cell) -> Simulation:
                                                      POSTHOC_WINDOWS)
         return Simulation(dev, input_dev, [], math.nan, 0, arrays)
     reg = cell.reg.build(cell.window)
+    # The lag is measured only for the cells that keep it (it needs the estimates).
+    lag = "lag" in cell.keep
     if cell.loop == "open":
-        dev, weights = _open_loop(traj, reg)
-        return Simulation(dev, input_dev, weights, math.nan, int(getattr(reg, "n_degenerate", 0)))
-    res = _closed_loop(cell, traj, reg)
+        dev, weights, outs = _open_loop(traj, reg)
+        measured = {"lag": np.array([along_track_lag(outs, traj.truth)])} if lag else {}
+        return Simulation(dev, input_dev, weights, math.nan, int(getattr(reg, "n_degenerate", 0)),
+                          measured)
+    res = _closed_loop(cell, traj, reg, keep_readouts=lag)
     finite = res.recon_errors[np.isfinite(res.recon_errors)]
     recon = float(np.mean(finite)) if finite.size else math.nan
+    measured = {"lag": np.array([along_track_lag(res.readouts, traj.truth)])} if lag else {}
     return Simulation(np.asarray(res.deviations), input_dev, res.weights, recon,
-                      int(res.n_degenerate))
+                      int(res.n_degenerate), measured)
 
 
 #: The arrays a cell can keep beside its row, by name (a study lists them in Cell.keep).
@@ -242,10 +271,11 @@ def simulate(cell: Cell) -> Simulation:
 ARRAYS: dict[str, Callable[[Simulation], np.ndarray]] = {
     "deviations": lambda sim: np.asarray(sim.deviations),
     "weights": lambda sim: store.weight_rows(sim.weights),
-    # The theory studies' own measurements (sweep.law_cells documents each).
+    # The theory studies' own measurements (sweep.law_cells documents each; ``lag``, the
+    # frontier study's: along_track_lag, shape (1,)).
     **{name: (lambda sim, name=name: sim.measured[name])
        for name in ("step_response", "diagnosis", "posthoc", "posthoc_windows",
-                    "posthoc_at_prediction")},
+                    "posthoc_at_prediction", "lag")},
 }
 
 
@@ -283,7 +313,13 @@ def run_cell(cell: Cell) -> tuple[dict, dict[str, np.ndarray]]:
         "recon_mean": sim.recon_mean,
         "n_degenerate": sim.n_degenerate,
     }
-    # FuseAlpha keeps its corrected output as the previous state (its default feed).
-    feed = cell.reg.feed if cell.reg.name == "ssr" else "corrected"
-    row.update(weight_stats(sim.weights, feed))
+    if cell.reg.name == "alphabeta":
+        # Its weights are those of the prediction and the observation on one geodesic,
+        # not of a window of states: the window statistics do not apply to it.
+        row.update(weight_stats([], "raw"))
+    else:
+        # FuseAlpha keeps its corrected output as the previous state (its default feed);
+        # the ramp's window keeps raw states (its spec says so).
+        feed = cell.reg.feed if cell.reg.name in ("ssr", "ramp") else "corrected"
+        row.update(weight_stats(sim.weights, feed))
     return row, {name: ARRAYS[name](sim) for name in cell.keep}

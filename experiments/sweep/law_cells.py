@@ -48,11 +48,13 @@ Model = toy_recurrent.ToyTracker | toy_recurrent.ToyAttention
 
 
 def make_model(loop: str, n: int, r: int, U0: np.ndarray, seed: int,
-               gamma: float | None = None) -> Model:
+               gamma: float | None = None, temperature: float | None = None) -> Model:
     """The closed-loop model of ``loop``, started in ``span U0`` (the sweep's convention).
 
-    ``gamma`` is the tracker's memory parameter (its default when None); the
-    attention models start from tokens ``Z U0^T`` with a seeded ``Z``.
+    ``gamma`` is the tracker's memory parameter and ``temperature`` the attention
+    models' softmax temperature (which sets their memory; the frontier study sweeps
+    it); each its model's default when None. The attention models start from
+    tokens ``Z U0^T`` with a seeded ``Z``.
     """
     if loop == "tracker":
         kw = {} if gamma is None else {"gamma": gamma}
@@ -60,8 +62,9 @@ def make_model(loop: str, n: int, r: int, U0: np.ndarray, seed: int,
     update = loop.split("-", 1)[1]
     N = 4 * r
     Z = np.random.default_rng(seed + 2_000_003).standard_normal((N, r))
+    kw = {} if temperature is None else {"temperature": temperature}
     return toy_recurrent.make_model("attention", n, r, N=N, update=update, init=Z @ U0.T,
-                                    rng=seed)
+                                    rng=seed, **kw)
 
 
 def step_response(loop: str, n: int, r: int, T: int, step: float, seed: int,

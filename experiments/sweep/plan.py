@@ -19,6 +19,10 @@ Each *study* tests one or more of the claims of ``docs/experiments.md``:
              and the attention models' noise and speed, against the feedback law.
 ``diagnostic`` claim 8: each loop's state stream diagnosed without truth, and SSR
              applied post hoc to it, against the diagnostic's prediction.
+``frontier`` claims 9 and 10: each model's own memory swept (the open loop's is
+             FuseAlpha's), the convex-frontier ramp and the geodesic alpha-beta
+             filter on the main study's smooth trajectory, and the alpha-beta filter
+             where it should lose (segments, sparse input, a burst).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from grassmann_ssr.frontier import best_convex
 from studykit import store
 from studykit.choices import check_choices, check_nonempty
 from studykit.regularizers import NONE, RegularizerSpec
@@ -35,7 +40,7 @@ from sweep.cells import DRIFTS, Cell
 from sweep.vocab import AFFINITIES, COMBINES, FEEDS, LOOPS, REG_NAMES, SCENARIOS
 
 STUDIES = ("main", "levels", "window", "sparse", "loop", "kstar", "long", "memory", "phase",
-           "diagnostic")
+           "diagnostic", "frontier")
 #: The "continuous" scenarios: those of the window study (claim 2) and the ones the
 #: main study (claims 1 and 4) may run on.
 CONTINUOUS = ("static", "smooth", "segments")
@@ -91,6 +96,11 @@ class SweepConfig:
     diag_ratios: tuple[float, ...] = (2.0, 8.0, 32.0)
     diag_T: int = 300
     diag_seeds: int = 2
+    frontier_alphas: tuple[float, ...] = (0.5, 0.33, 0.25, 0.2, 0.15)
+    frontier_gammas: tuple[float, ...] = (1.0, 2.0, 3.0, 4.5, 6.0)
+    frontier_temperatures: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.5)
+    frontier_index: float = 0.01
+    frontier_seeds: int = 3
     quick: bool = False
 
     def to_json(self) -> str:
@@ -110,8 +120,12 @@ class SweepConfig:
                                           added_later=ADDED_LATER)
 
 
-#: Fields added after the first results were written, with the value those results used.
-ADDED_LATER = {"seed": 0}
+#: Fields added after the first results were written, with the value those results used
+#: (a run without the frontier study never read its axes: their defaults).
+ADDED_LATER = {"seed": 0, "frontier_alphas": (0.5, 0.33, 0.25, 0.2, 0.15),
+               "frontier_gammas": (1.0, 2.0, 3.0, 4.5, 6.0),
+               "frontier_temperatures": (0.1, 0.25, 0.5, 0.75, 1.5), "frontier_index": 0.01,
+               "frontier_seeds": 3}
 
 
 def quick_config(**overrides) -> SweepConfig:
@@ -143,6 +157,9 @@ def quick_config(**overrides) -> SweepConfig:
         "diag_ratios": (8.0,),
         "diag_T": 120,
         "diag_seeds": 1,
+        "frontier_alphas": (0.5, 0.25),
+        "frontier_gammas": (2.0,),
+        "frontier_temperatures": (0.5,),
         "quick": True,
     }
     base.update(overrides)
@@ -237,6 +254,20 @@ def _validate_theory_studies(cfg: SweepConfig) -> None:
     if not 0 < cfg.memory_step <= 0.1:
         raise ValueError(f"--memory-step: expected a small step in (0, 0.1] rad, got "
                          f"{cfg.memory_step}")
+    for flag, values in (("frontier-alphas", cfg.frontier_alphas),
+                         ("frontier-gammas", cfg.frontier_gammas),
+                         ("frontier-temperatures", cfg.frontier_temperatures)):
+        check_nonempty(f"--{flag}", values)
+        if any(not (x > 0 and math.isfinite(x)) for x in values):
+            raise ValueError(f"--{flag}: expected finite values > 0, got {list(values)}")
+    if any(a > 1 for a in cfg.frontier_alphas):
+        raise ValueError(f"--frontier-alphas: expected values in (0, 1], got "
+                         f"{list(cfg.frontier_alphas)}")
+    if cfg.frontier_seeds < 1:
+        raise ValueError(f"--frontier-seeds: expected at least 1 seed, got {cfg.frontier_seeds}")
+    if not (cfg.frontier_index > 0 and math.isfinite(cfg.frontier_index)):
+        raise ValueError(f"--frontier-index: expected a finite tracking index > 0, got "
+                         f"{cfg.frontier_index}")
     if cfg.diag_T < 64:
         raise ValueError(f"--diag-T: expected at least 64 frames (a quarter is burn-in and "
                          f"the variogram needs 4 lags), got {cfg.diag_T}")
@@ -320,7 +351,11 @@ def _basis_loops(cfg: SweepConfig) -> list[str]:
 
 def main_cells(cfg: SweepConfig) -> list[Cell]:
     """Claims 1 and 4: every regularizer at --main-window on --main-scenarios (the static
-    and segmented trajectories are the window study's)."""
+    and segmented trajectories are the window study's).
+
+    With the frontier study, the smooth i.i.d. cells also keep their measured lag (the
+    frontier's figures and claims place them on its axes).
+    """
     cells = []
     for loop in cfg.loops:
         regs = all_regularizers(cfg, _basis(loop))
@@ -328,9 +363,81 @@ def main_cells(cfg: SweepConfig) -> list[Cell]:
             regs = [NONE, *regs]
         for scen in cfg.main_scenarios:
             for drift in cfg.drifts:
+                keep = FRONTIER_ARRAYS if _on_frontier(cfg, scen, drift) else ()
                 for reg in regs:
                     cells += runs(cfg, "main", loop=loop, scenario=scen, drift=drift, reg=reg,
-                                  window=cfg.main_window, T=cfg.T)
+                                  window=cfg.main_window, T=cfg.T, keep=keep)
+    return cells
+
+
+#: The arrays of a cell the frontier study places on its axes (sweep.cells: the lag).
+FRONTIER_ARRAYS = ("lag",)
+
+
+def _on_frontier(cfg: SweepConfig, scenario: str, drift: str) -> bool:
+    """A main-study setting the frontier study reads: smooth, i.i.d., frontier switched on."""
+    return "frontier" in cfg.studies and scenario == "smooth" and drift == "iid"
+
+
+def frontier_ramp(cfg: SweepConfig) -> RegularizerSpec:
+    """The convex-frontier optimum for the open loop's ``q`` (docs/theory.md, T11, T12).
+
+    ``q = sigma^2 r (n - r) / v^2`` with ``sigma = --level`` and ``v = --speed``;
+    the ramp at the lag of :func:`grassmann_ssr.frontier.best_convex`.
+    """
+    q = cfg.level**2 * cfg.r * (cfg.n - cfg.r) / cfg.speed**2
+    return RegularizerSpec("ramp", lag=best_convex(q)[0], feed="raw")
+
+
+def frontier_alphabeta(cfg: SweepConfig) -> RegularizerSpec:
+    """The geodesic alpha-beta filter with the Kalman gains of ``--frontier-index``."""
+    return RegularizerSpec("alphabeta", index=cfg.frontier_index)
+
+
+def frontier_cells(cfg: SweepConfig) -> list[Cell]:
+    """Claims 9 and 10: each model's memory swept, the ramp and the alpha-beta filter.
+
+    On the main study's smooth trajectory with i.i.d. drift at ``--level``: the open
+    loop's exponential memory (FuseAlpha over ``--frontier-alphas``), the tracker
+    over ``--frontier-gammas``, the attention models over ``--frontier-temperatures``
+    (the softmax temperature sets their memory); the ramp in every loop; the
+    alpha-beta filter in the loops whose states are bases. Then the alpha-beta filter
+    where a constant-velocity model should lose, in the open loop: segments, the
+    sparse sequence, and a burst (each beside the none and SSR cells of the window,
+    sparse and main studies). ``--frontier-seeds`` seeds each (the first seeds of the
+    other studies' settings, with which they are paired).
+    """
+    if "none" not in cfg.regularizers:
+        return []
+    seeds = min(cfg.frontier_seeds, cfg.seeds)
+    smooth = dict(scenario="smooth", drift="iid", T=cfg.T, keep=FRONTIER_ARRAYS, seeds=seeds)
+    ramp, ab = frontier_ramp(cfg), frontier_alphabeta(cfg)
+    cells: list[Cell] = []
+    for loop in cfg.loops:
+        if loop == "open":
+            cells += [c for a in cfg.frontier_alphas
+                      for c in runs(cfg, "frontier", loop=loop,
+                                    reg=RegularizerSpec("fuse", alpha=a), **smooth)]
+        elif loop == "tracker":
+            cells += [c for g in cfg.frontier_gammas
+                      for c in runs(cfg, "frontier", loop=loop, extras=(("gamma", g),),
+                                    **smooth)]
+        else:
+            cells += [c for tau in cfg.frontier_temperatures
+                      for c in runs(cfg, "frontier", loop=loop,
+                                    extras=(("temperature", tau),), **smooth)]
+        cells += runs(cfg, "frontier", loop=loop, reg=ramp, **smooth)
+    for loop in _basis_loops(cfg):
+        cells += runs(cfg, "frontier", loop=loop, reg=ab, **smooth)
+    if "open" in cfg.loops:
+        # Where it should lose; the open loop only (the tracker's runs would double the
+        # study's time, and its claim 10 setting already shows the loop's own lag).
+        cells += runs(cfg, "frontier", loop="open", reg=ab, scenario="smooth", drift="burst",
+                      T=cfg.T, seeds=seeds)
+        cells += runs(cfg, "frontier", loop="open", reg=ab, scenario="segments", T=cfg.T,
+                      seeds=seeds)
+        cells += runs(cfg, "frontier", loop="open", reg=ab, scenario="sparse",
+                      T=cfg.sparse_T, stride=cfg.stride, seeds=seeds)
     return cells
 
 
@@ -473,6 +580,7 @@ STUDY_PLANS: dict[str, StudyPlan] = {
     "memory": StudyPlan(memory_cells, "--loops with a closed loop"),
     "phase": StudyPlan(phase_cells, "--loops with a closed loop"),
     "diagnostic": StudyPlan(diagnostic_cells, "--loops"),
+    "frontier": StudyPlan(frontier_cells, "--regularizers with none"),
 }
 
 

@@ -73,6 +73,14 @@ AXES: tuple[cli.Axis, ...] = (
     ("--diag-ratios", floats, "noise / speed ratios of the diagnostic study (sigma = --level)"),
     ("--diag-T", int, "frames of a diagnosed stream"),
     ("--diag-seeds", int, "seeds per setting of the diagnostic study"),
+    ("--frontier-alphas", floats,
+     "FuseAlpha alphas of the frontier study: the open loop's exponential memory 1 - alpha"),
+    ("--frontier-gammas", floats, "tracker memory parameters gamma of the frontier study"),
+    ("--frontier-temperatures", floats,
+     "softmax temperatures of the attention models in the frontier study (their memory)"),
+    ("--frontier-index", float,
+     "tracking index of the frontier study's alpha-beta filter (its Kalman gains)"),
+    ("--frontier-seeds", int, "seeds per setting of the frontier study (at most --seeds)"),
 )
 
 

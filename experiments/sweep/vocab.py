@@ -38,8 +38,10 @@ AFFINITIES = selfexpr.AFFINITY_KINDS
 COMBINES = selfexpr.COMBINES
 FEEDS = selfexpr.FEEDS
 SCENARIOS = trajectories.SCENARIOS
-#: The regularizer families of the sweep: none, FuseAlpha, SSR.
-REG_NAMES = FAMILIES
+#: The regularizer families ``--regularizers`` selects: none, FuseAlpha, SSR. The frontier
+#: study's own regularizers (the ramp and the alpha-beta filter of ``FAMILIES``) are that
+#: study's fixed variants, not a choice of the other studies.
+REG_NAMES = tuple(f for f in FAMILIES if f in ("none", "fuse", "ssr"))
 #: Token-noise level of the frames in the closed loops (relative to unit-variance
 #: coefficients): what the runs use and what the report's laws plug in.
 TOKEN_NOISE = 0.05
