@@ -96,7 +96,7 @@ class SweepConfig:
     diag_ratios: tuple[float, ...] = (2.0, 8.0, 32.0)
     diag_T: int = 300
     diag_seeds: int = 2
-    frontier_alphas: tuple[float, ...] = (0.5, 0.33, 0.25, 0.2, 0.15)
+    frontier_alphas: tuple[float, ...] = (0.5, 0.4, 0.33, 0.3, 0.27, 0.25, 0.2, 0.15)
     frontier_gammas: tuple[float, ...] = (1.0, 2.0, 3.0, 4.5, 6.0)
     frontier_temperatures: tuple[float, ...] = (0.1, 0.25, 0.5, 0.75, 1.5)
     frontier_index: float = 0.01
@@ -122,7 +122,7 @@ class SweepConfig:
 
 #: Fields added after the first results were written, with the value those results used
 #: (a run without the frontier study never read its axes: their defaults).
-ADDED_LATER = {"seed": 0, "frontier_alphas": (0.5, 0.33, 0.25, 0.2, 0.15),
+ADDED_LATER = {"seed": 0, "frontier_alphas": (0.5, 0.4, 0.33, 0.3, 0.27, 0.25, 0.2, 0.15),
                "frontier_gammas": (1.0, 2.0, 3.0, 4.5, 6.0),
                "frontier_temperatures": (0.1, 0.25, 0.5, 0.75, 1.5), "frontier_index": 0.01,
                "frontier_seeds": 3}

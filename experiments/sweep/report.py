@@ -14,10 +14,12 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from grassmann_ssr.frontier import kalman_gains
 from studykit import executor, store
 from studykit.store import md_table
 from sweep.cell_id import group_key
 from sweep.claims import Claim, claim1, claim2, claim3, claim4, claim5, claim6, kstar_data
+from sweep.frontier_claims import claim9, claim10, frontier_data, losses
 from sweep.law_claims import claim7, claim8, diagnostic_data, memories, phase_data
 from sweep.schema import SWEEP
 from sweep.table import Table
@@ -110,20 +112,26 @@ def write_report(cfg: SweepConfig, out: Path, figures: bool = True) -> Path:
     mem = memories(tab, arrays)
     points = phase_data(tab, mem)
     ddata = diagnostic_data(tab, arrays)
+    fdata = frontier_data(tab, arrays)
     claims = [claim1(tab), claim2(tab), claim3(tab), claim4(tab), c5, claim6(kdata),
-              claim7(points), claim8(ddata)]
+              claim7(points), claim8(ddata), claim9(fdata),
+              claim10(fdata, cfg.frontier_index, losses(tab, cfg.main_window))]
     made: list[str] = []
     if figures:
         from sweep.figures import write_figures  # matplotlib is imported only here
         from sweep.law_figures import write_law_figures
 
         figdir = out / "figures"  # made by figstyle.write_all, in either process
-        # Two independent groups of figures, drawn at once (matplotlib is the report's
+        # Independent groups of figures, drawn at once (matplotlib is the report's
         # largest cost): the same files as one after the other.
-        first, second = executor.run_forked([
+        from sweep.frontier_figures import write_frontier_figures
+
+        gains = kalman_gains(cfg.frontier_index)
+        first, second, third = executor.run_forked([
             lambda: write_figures(tab, cfg, arrays, mats, kdata, figdir),
-            lambda: write_law_figures(cfg, mem, points, ddata, figdir)])
-        made = first + second
+            lambda: write_law_figures(cfg, mem, points, ddata, figdir),
+            lambda: write_frontier_figures(fdata, gains, figdir)])
+        made = first + second + third
 
     parts = [
         "# Drift sweep summary",
@@ -158,7 +166,29 @@ def write_report(cfg: SweepConfig, out: Path, figures: bool = True) -> Path:
                             [[f"{d['ratio']:g}", f"{d['speed']:.4g}", f"{d['k_measured']:.3g}",
                               f"{d['k_predicted']:.3g}", str(d["edge"])] for d in kdata]), ""]
     parts += law_tables(mem, points, ddata)
+    parts += frontier_tables(fdata)
     return store.write_summary(out, parts, made)
+
+
+def frontier_tables(fdata: list) -> list[str]:
+    """The section of summary.md behind claims 9 and 10 (empty when not run)."""
+    from sweep.frontier_claims import paired
+
+    if not fdata:
+        return []
+    parts = ["## The frontier: every regularizer against the best-tuned memory (claims 9, 10)",
+             ""]
+    body = []
+    for fl in fdata:
+        for p in [*fl.memory, *fl.others]:
+            ratio = paired(p, fl.best)
+            body.append([fl.loop, p.kind, p.label, f"{p.lag:.3g}", f"{p.msd:.4g}",
+                         f"{p.msd / fl.speed**2:.4g}", ratio.fmt(),
+                         "yes" if p.convex else "no"])
+    parts += [md_table(["loop", "kind", "setting", "lag (frames)", "MSD (tail)", "MSD / v^2",
+                        "MSD ratio to the best-tuned memory [95% CI]", "convex weights"],
+                       body), ""]
+    return parts
 
 
 def law_tables(mem: dict, points: list, ddata: list[dict]) -> list[str]:
