@@ -50,8 +50,9 @@ exactly one setting (a setting: a row's fields but the seed).
 ``verdict(n)``
     Claim ``n``'s verdict, worded as in ``summary.md``.
 ``law(n,name)``
-    A count or an error behind claim 7 or 8 (``sweep.law_claims``: e.g.
-    ``law(7,sign_right)``, ``law(8,r_worst)``; errors as fractions).
+    A count, a ratio or an error behind claims 7 to 10 (``sweep.law_claims``,
+    ``sweep.frontier_claims``: e.g. ``law(7,sign_right)``, ``law(8,r_worst)``,
+    ``law(9,open/best_ratio)``, ``law(10,tracker/to_memory)``; errors as fractions).
 ``memory(loop)``, ``memory(loop,gamma)``
     A closed-loop model's lag-matched memory from the memory study.
 
@@ -107,6 +108,7 @@ from realmotion.report import agreement, comparisons, settings
 from studykit import cli, cross_machine, store
 from studykit.stats import Ratio, paired_ratio
 from sweep.claims import kstar_data, kstar_exponents, loop_recalls
+from sweep.frontier_claims import claim9, claim10, frontier_data, losses
 from sweep.law_claims import claim7, claim8, diagnostic_data, memories, phase_data
 from sweep.plan import SweepConfig, build_cells, quick_config
 from sweep.schema import SWEEP
@@ -243,9 +245,13 @@ class Numbers:
 
     @cached_property
     def law(self) -> dict[int, dict]:
-        """The numbers behind claims 7 and 8 (recomputed from the folder, as the report does)."""
+        """The numbers behind claims 7 to 10 (recomputed from the folder, as the report does)."""
+        fdata = frontier_data(self.table, self.arrays)
         return {7: claim7(phase_data(self.table, self.memories)).numbers,
-                8: claim8(diagnostic_data(self.table, self.arrays)).numbers}
+                8: claim8(diagnostic_data(self.table, self.arrays)).numbers,
+                9: claim9(fdata).numbers,
+                10: claim10(fdata, self.cfg.frontier_index,
+                            losses(self.table, self.cfg.main_window)).numbers}
 
     def _where(self, args: Sequence[str]) -> dict[str, Any]:
         where = {}

@@ -958,6 +958,10 @@ class FixedWindow(_Streaming):
         x = self._check_state(state)
         if not np.all(np.isfinite(x)):
             self._reject_non_finite(x)
+        if self.combine == "projector":
+            if not (x.ndim == 2 and x.shape[0] >= x.shape[1]):
+                raise ValueError(f"state: expected a basis (n, r) with n >= r, got {x.shape}")
+            check_basis(x, "state")
         window = [*self._window[-(self.taps.size - 1):], np.array(x, copy=True)] \
             if self.taps.size > 1 else [np.array(x, copy=True)]
         w = self.taps[: len(window)][::-1]

@@ -111,9 +111,10 @@ def test_quick_run_writes_every_output(quick_run: Path) -> None:
         "deviation_over_time.png", "deviation_vs_level.png", "window_ablation.png",
         "sparse_vs_dense.png", "loop_affinity.png", "kstar.png", "memory.png",
         "phase_tracker.png", "phase_attention.png", "diagnostic.png",
+        "frontier_open.png", "frontier_tracker.png", "frontier_attention_gated.png",
     ])
     summary = (quick_run / "summary.md").read_text()
-    for n in range(1, 9):
+    for n in range(1, 11):
         assert f"| {n} |" in summary, f"claim {n} missing from summary.md"
 
 
@@ -138,8 +139,14 @@ def test_arrays_hold_what_each_study_keeps_in_cell_order(quick_run: Path) -> Non
         keys = list(z.files)
         arrays = {k: z[k] for k in keys}
     assert keys == [store.array_key(c.cell_id, n) for c in cells for n in c.keep]
-    assert {c.study for c in cells if c.keep} == {"loop", "long", "memory", "diagnostic"}
+    assert {c.study for c in cells if c.keep} == {"loop", "long", "memory", "diagnostic",
+                                                  "frontier", "main"}
     for c in cells:
+        if "lag" in c.keep:
+            # The measured lag behind the truth: finite on the moving smooth trajectory.
+            lag = arrays[store.array_key(c.cell_id, "lag")]
+            assert lag.shape == (1,) and np.isfinite(lag[0])
+            assert (c.scenario, c.drift) == ("smooth", "iid")
         if "step_response" in c.keep:
             resp = arrays[store.array_key(c.cell_id, "step_response")]
             assert resp.shape == (c.T - 20,) and resp[-1] == pytest.approx(1.0, abs=0.05)

@@ -20,6 +20,7 @@ from grassmann_ssr import manifold as mf
 from grassmann_ssr.selfexpr import (
     AFFINITY_KINDS,
     SSR,
+    FixedWindow,
     FuseAlpha,
     Identity,
     affinity,
@@ -281,6 +282,62 @@ def test_fuse_alpha_is_two_state_window(feed, alpha):
     g.step(S[0])
     ref = combine_window(S, [[0.6, 0.4]], retraction="polar")[0]
     np.testing.assert_allclose(g.step(S[1]), ref, atol=1e-15)
+
+
+# ------------------------------------------------------------- FixedWindow: a filter of the stream
+@pytest.mark.parametrize("taps", [[1.0], [0.5, 0.3, 0.2], [5 / 6, 2 / 6, -1 / 6]])
+def test_fixed_window_is_the_fir_filter_with_warm_up_renormalised(taps):
+    # An explicit loop over the definition: y_t = sum_j g_j x_(t-j) / sum_(j < w) g_j.
+    from scipy import signal
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((15, 2, 3))
+    f = FixedWindow(taps)
+    out = np.stack([f.step(xt) for xt in x])
+    g = np.asarray(taps)
+    for t in range(15):
+        w = min(t + 1, g.size)
+        ref = sum(g[j] * x[t - j] for j in range(w)) / g[:w].sum()
+        np.testing.assert_allclose(out[t], ref, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(f.last_weights, g[::-1] / g.sum(), atol=1e-15)
+    # Past the warm-up it is scipy's FIR filter of the stream (taps summing to 1).
+    y = signal.lfilter(g / g.sum(), [1.0], x[:, 0, 0])
+    np.testing.assert_allclose(out[g.size - 1 :, 0, 0], y[g.size - 1 :], atol=1e-14)
+
+
+def test_fixed_window_projector_is_the_weighted_mean_and_rejects_leave_no_trace():
+    rng = np.random.default_rng(4)
+    S, _ = _near_bases(rng, 4, 6, 2)
+    f = FixedWindow([0.4, 0.3, 0.2, 0.1], combine="projector")
+    outs = [f.step(U) for U in S]
+    ref = combine_window(S, [[0.1, 0.2, 0.3, 0.4]], combine="projector")[0]
+    np.testing.assert_allclose(mf.dist_proj(outs[-1], ref), 0.0, atol=1e-13)
+    before = copy.deepcopy(f.__dict__)
+    for bad in (np.full((6, 2), np.nan), np.ones((6, 2)), np.eye(5)[:, :2]):
+        with pytest.raises(ValueError, match=r"^state: "):
+            f.step(bad)
+        assert f.__dict__.keys() == before.keys()
+        assert len(f._window) == len(before["_window"])
+        for a, b in zip(f._window, before["_window"], strict=True):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(f.last_weights, before["last_weights"])
+    f.reset()
+    np.testing.assert_allclose(f.step(S[0]), S[0], atol=1e-14)  # a window of one: itself
+
+
+@pytest.mark.parametrize(("taps", "combine", "match"), [
+    ([], "linear", r"^taps: expected a non-empty 1-D array, got shape \(0,\)$"),
+    ([[0.5, 0.5]], "linear", r"^taps: expected a non-empty 1-D array, got shape \(1, 2\)$"),
+    ([0.5, np.nan], "linear", r"^taps: expected finite weights"),
+    ([-0.5, 1.5], "linear", r"^taps: expected every partial sum .* at j = 0$"),
+    ([0.7, 0.5, -0.2], "projector", r"^taps: combine='projector' expects non-negative taps"),
+    ([1.0], "mean", r"^combine: "),
+])
+def test_fixed_window_rejects_bad_taps_by_name(taps, combine, match):
+    with pytest.raises(ValueError, match=match):
+        FixedWindow(taps, combine=combine)
+    with pytest.raises(TypeError, match=r"^taps: "):
+        FixedWindow(["a"])
 
 
 # --------------------------------------------------------------- S8: streaming = window operator

@@ -223,6 +223,7 @@ def claim9(data: list[FrontierLoop]) -> Claim:
             numbers[f"{fl.loop}/best_ratio"] = best[1].value
             numbers[f"{fl.loop}/best_low"] = best[1].low
             numbers[f"{fl.loop}/best_high"] = best[1].high
+            numbers[f"{fl.loop}/best_label"] = best[0].label
             if linear:
                 keys.append(f"{fl.loop} {best[1].value:.3f} (B {tuned:.3f})")
         below = [f"{p.label} {rat.fmt()}" for p, rat in judged if rat.high < tuned]
@@ -244,6 +245,7 @@ def claim9(data: list[FrontierLoop]) -> Claim:
         ev.append(line)
     t = tally(verdicts)
     numbers["judged"], numbers["held"] = t.total, t.held
+    numbers["seeds"] = min(len(fl.best.by_seed) for fl in data)
     return Claim(9, text, str(t) if t.total else "not measured", "; ".join(ev),
                  "best gain: " + ", ".join(keys), numbers=numbers, tallies=(t,))
 
