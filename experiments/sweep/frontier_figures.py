@@ -99,7 +99,8 @@ def frontier_figure(fl: FrontierLoop, ab_gains: tuple[float, float]) -> Figure:
     if "alphabeta" in kinds:
         handles.insert(3, figstyle.proxy(ls="", marker="*", ms=14, mfc="none", mec="tab:red",
                                          label="alpha-beta law (T13)"))
-    for kind, label in (("fuse", "FuseAlpha"), ("ramp", "ramp (convex optimum)"),
+    for kind, label in (("fuse", "FuseAlpha"),
+                        ("ramp", "ramp (the open loop's convex optimum)"),
                         ("alphabeta", "alpha-beta filter")):
         if kind in kinds:
             mk, color, size = _OTHER_STYLE[kind]

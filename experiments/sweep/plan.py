@@ -405,10 +405,10 @@ def frontier_cells(cfg: SweepConfig) -> list[Cell]:
     where a constant-velocity model should lose, in the open loop: segments, the
     sparse sequence, and a burst (each beside the none and SSR cells of the window,
     sparse and main studies). ``--frontier-seeds`` seeds each (the first seeds of the
-    other studies' settings, with which they are paired).
+    other studies' settings, with which they are paired). Like the other studies
+    but ``main``, it runs its stated variants whatever ``--regularizers`` selects; its
+    claims read the main study's smooth i.i.d. cells beside its own.
     """
-    if "none" not in cfg.regularizers:
-        return []
     seeds = min(cfg.frontier_seeds, cfg.seeds)
     smooth = dict(scenario="smooth", drift="iid", T=cfg.T, keep=FRONTIER_ARRAYS, seeds=seeds)
     ramp, ab = frontier_ramp(cfg), frontier_alphabeta(cfg)
@@ -580,7 +580,7 @@ STUDY_PLANS: dict[str, StudyPlan] = {
     "memory": StudyPlan(memory_cells, "--loops with a closed loop"),
     "phase": StudyPlan(phase_cells, "--loops with a closed loop"),
     "diagnostic": StudyPlan(diagnostic_cells, "--loops"),
-    "frontier": StudyPlan(frontier_cells, "--regularizers with none"),
+    "frontier": StudyPlan(frontier_cells, "--loops"),
 }
 
 
