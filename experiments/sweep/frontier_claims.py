@@ -301,7 +301,7 @@ def claim10(data: list[FrontierLoop], index: float, lost: list[dict] = ()) -> Cl
                   f"({best_ssr.label}) {r_ssr.fmt()}; to the best SSR the theory covers "
                   f"({best_cov.label}) {r_cov.fmt()}, predicted {pred_ab / pred_cov:.3f} "
                   f"(error {e_cov:.1%}); measured lag {p.lag:.2f} frames (predicted "
-                  f"{g.lag:.2f})")
+                  f"{round(g.lag, 12) + 0.0:.2f})")  # + 0.0: no "-0.00" for a zero lag
         numbers.update({f"{fl.loop}/to_memory": r_mem.value,
                         f"{fl.loop}/to_memory_predicted": pred_ab / pred_mem,
                         f"{fl.loop}/to_memory_error": e_mem,
