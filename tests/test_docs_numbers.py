@@ -215,7 +215,7 @@ def test_the_stored_summary_and_figures_are_what_the_report_makes(remade) -> Non
     # What the terminal shows of the default run: one line per claim, each under 100.
     lines = remade["stdout"].splitlines()
     verdicts = lines[: lines.index("")]
-    assert verdicts[0].startswith("claim  verdict") and len(verdicts) == 9  # 8 claims
+    assert verdicts[0].startswith("claim  verdict") and len(verdicts) == 11  # 10 claims
     assert all(len(ln) < 100 for ln in verdicts), max(verdicts, key=len)
 
 
