@@ -24,11 +24,15 @@ msd_ratio, noise_from_msd
     calibrates a model's filter on its measured MSD.
 memory_from_step_response
     A nonlinear model's effective (lag-matched) exponential memory (T6).
+lag_cost, PowerVariogram
+    What a filter's lag costs on a truth that is not a geodesic: a linear
+    functional of the truth's variogram (T15, :mod:`grassmann_ssr.variogram`).
+    Every law above that takes a ``speed`` also takes such a variogram.
 diagnose, Diagnosis, diagnose_distances, block_bootstrap_indices
-    Speed, noise and memory from a state stream alone, and the predicted
-    effect of SSR on it (T7, T8); the same from lagged squared distances
-    computed elsewhere (a stream too large for memory), and the moving-block
-    bootstrap it uses.
+    The truth's variogram, the noise and the memory from a state stream
+    alone, and the predicted effect of SSR on it (T7, T8, T15 to T17); the
+    same from lagged squared distances computed elsewhere (a stream too large
+    for memory), and the moving-block bootstrap it uses.
 
 References
 ----------
@@ -47,6 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import signal
 
+from . import variogram as _vg
 from ._validation import (
     as_generator,
     check_dims,
@@ -58,12 +63,14 @@ from ._validation import (
 )
 from .manifold import check_basis, dist_proj
 from .selfexpr import FEEDS
+from .variogram import PowerVariogram, check_truth
 
 __all__ = [
     "LOOPS",
     "METRICS",
     "Diagnosis",
     "Filter",
+    "PowerVariogram",
     "block_bootstrap_indices",
     "cascade_raw_noise_gain",
     "diagnose",
@@ -72,6 +79,7 @@ __all__ = [
     "feedback",
     "fuse_alpha_filter",
     "help_threshold",
+    "lag_cost",
     "memory_from_step_response",
     "msd_ratio",
     "noise_from_msd",
@@ -110,8 +118,10 @@ def predicted_msd(
     sigma : float
         Standard deviation of each of the ``r (n - r)`` tangent coordinates
         of the i.i.d. noise (``manifold.random_tangent(scale=sigma)``).
-    speed : float
-        Speed of the truth along its geodesic, in distance per frame.
+    speed : float or PowerVariogram or callable
+        Speed of the truth along its geodesic, in distance per frame; or the
+        truth's variogram (:class:`PowerVariogram`, or a callable of the
+        lags), whose lag cost is :func:`lag_cost` (docs/theory.md, T15).
     n, r : int
         The Grassmannian G(n, r).
     feed : {"raw", "corrected"}, optional
@@ -172,11 +182,18 @@ def predicted_msd(
     if not np.all(np.isfinite(ks)) or np.any(ks < 1):
         raise ValueError(f"k: expected window sizes >= 1, got {k!r}")
     s = check_positive(sigma, "sigma")
-    v = check_positive(speed, "speed")
+    v = check_truth(speed, "speed")
     n, r = check_dims(n, r)
     feed = choice(feed, FEEDS, "feed")
     beta = _check_memory(memory)
     loop = choice(loop, LOOPS, "loop")
+    if not isinstance(v, float):
+        if np.any(ks != np.round(ks)):
+            raise ValueError(f"k: expected integer windows with a truth variogram, got {k!r}")
+        noise = _noise_total(s, n, r)
+        out = np.array([total_filter(int(kk), feed=feed, memory=beta, loop=loop).msd(v, noise)
+                        for kk in ks.reshape(-1)]).reshape(ks.shape)
+        return float(out) if out.ndim == 0 else out
     if beta > 0.0:
         if np.any(ks != np.round(ks)):
             raise ValueError(f"k: expected integer windows with memory > 0, got {k!r}")
@@ -253,8 +270,10 @@ def optimal_window(
     ----------
     sigma : float
         Noise standard deviation per tangent coordinate, > 0.
-    speed : float
-        Speed of the truth per frame, >= 0.
+    speed : float or PowerVariogram or callable
+        Speed of the truth per frame, >= 0; or the truth's variogram (then
+        the integer windows are scanned as with ``memory > 0``, the lag term
+        being :func:`lag_cost`, docs/theory.md T15; ``integer`` must be True).
     n, r : int
         The Grassmannian G(n, r).
     feed : {"raw", "corrected"}, optional
@@ -315,12 +334,19 @@ def optimal_window(
     3
     """
     s = check_positive(sigma, "sigma", allow_zero=False)
-    v = check_positive(speed, "speed")
+    v = check_truth(speed, "speed")
     n, r = check_dims(n, r)
     feed = choice(feed, FEEDS, "feed")
     beta = _check_memory(memory)
     loop = choice(loop, LOOPS, "loop")
     max_window = check_int(max_window, "max_window", 1)
+    if not isinstance(v, float):
+        if not integer:
+            raise ValueError("integer: expected True with a truth variogram (its windows are "
+                             "scanned), got False")
+        if float(np.asarray(v(np.ones(1)))[0]) == 0.0:
+            return math.inf  # a truth that does not move: the longer the better
+        return _scan_truth(v, _noise_total(s, n, r), feed, beta, loop, max_window)
     # Products, not powers: a float power raises OverflowError where a product gives inf.
     v2 = v * v
     if v2 == 0:
@@ -392,6 +418,25 @@ def _scan_windows(v: float, noise: float, feed: str, beta: float, loop: str,
         if lag_term > best:
             return best_k  # the lag grows with k: no larger window can do better
         value = lag_term + noise * n_g
+        if value < best:
+            best_k, best = k, value
+    return math.inf
+
+
+def _scan_truth(truth: Any, noise: float, feed: str, beta: float, loop: str,
+                max_window: int) -> int | float:
+    """:func:`_scan_windows` with a truth variogram: the lag term is :func:`lag_cost`.
+
+    The stopping rule needs the lag cost to grow with k, which holds for the
+    uniform window and its cascades (docs/theory.md, Proposition T15 (c)).
+    """
+    best_k, best = 1, exponential_filter(beta).msd(truth, noise)
+    for k in range(2, max_window + 1):
+        g = total_filter(k, feed=feed, memory=beta, loop=loop)
+        lag_term = lag_cost(g, truth)
+        if lag_term > best:
+            return best_k
+        value = lag_term + noise * g.noise_gain
         if value < best:
             best_k, best = k, value
     return math.inf
@@ -521,9 +566,37 @@ class Filter:
         x[0] = 1.0
         return signal.lfilter(self.b, self.a, x)
 
-    def msd(self, speed: float, noise: float) -> float:
-        """``v^2 L_g^2 + noise N_g``, the law of Proposition T2 (``noise = sigma^2 s``)."""
-        return speed * speed * self.lag**2 + noise * self.noise_gain
+    def msd(self, speed: Any, noise: float) -> float:
+        """``v^2 L_g^2 + noise N_g``, the law of Proposition T2 (``noise = sigma^2 s``).
+
+        ``speed`` may be a truth variogram (:class:`PowerVariogram` or a callable):
+        the lag term is then :func:`lag_cost` (Proposition T15).
+        """
+        if isinstance(speed, (int, float, np.floating, np.integer)):
+            return speed * speed * self.lag**2 + noise * self.noise_gain
+        return lag_cost(self, speed) + noise * self.noise_gain
+
+    def taps(self, tail: float = 1e-15) -> Array:
+        """The impulse response, cut where what is left is below ``tail`` (of the total
+        absolute weight, with a margin for a lag cost growing like ``j^2``).
+
+        Raises
+        ------
+        ValueError
+            An unstable filter, or one that needs more than 1 000 000 taps.
+        """
+        if not self.stable:
+            raise ValueError(f"filter: expected a stable filter, got poles {self.poles.tolist()}")
+        p = self.poles
+        rho = float(np.max(np.abs(p))) if p.size else 0.0
+        n = self.b.size
+        if rho > 0:
+            d = math.log(tail) / math.log(rho)
+            n += int(d + 2.0 * math.log(max(d, 2.0)) / -math.log(rho)) + 2
+        if n > _MAX_TAPS:
+            raise ValueError(f"filter: its impulse response needs {n} taps (pole radius "
+                             f"{rho:.6g}), more than {_MAX_TAPS}")
+        return self.impulse_response(n)
 
 
 def ssr_filter(k: int, feed: str = "raw") -> Filter:
@@ -700,6 +773,52 @@ def fuse_alpha_filter(alpha: float, feed: str = "corrected") -> Filter:
     return Filter([a], [1.0, -(1.0 - a)])
 
 
+def lag_cost(g: Filter, truth: Any) -> float:
+    r"""What a filter's lag costs on a moving truth: the bias term of its MSD.
+
+    Parameters
+    ----------
+    g : Filter
+        A stable filter of unit DC gain (e.g. :func:`total_filter`).
+    truth : float or PowerVariogram or callable
+        The truth's speed ``v`` per frame (a geodesic), or its variogram
+        ``gamma_u(l) = E d(U(t), U(t + l))^2`` (:class:`PowerVariogram`, or any
+        callable of an array of lags with ``gamma_u(0) = 0``).
+
+    Returns
+    -------
+    float
+        ``E ||sum_i g_i (u_(t-i) - u_t)||^2 = sum_i g_i gamma_u(i) - (1/2)
+        sum_(i,j) g_i g_j gamma_u(|i - j|)`` (docs/theory.md, Proposition T15);
+        ``v^2 L_g^2`` for a geodesic, exactly (the closed form is used for a
+        speed and for a :class:`PowerVariogram` of exponent 2).
+
+    Raises
+    ------
+    TypeError
+        ``g`` is not a :class:`Filter`, or ``truth`` neither a number nor a callable.
+    ValueError
+        A bad speed or variogram; an unstable filter.
+
+    Examples
+    --------
+    >>> g = ssr_filter(8)                                    # lag 3.5
+    >>> round(lag_cost(g, 0.01) / 0.01**2, 12)
+    12.25
+    >>> walk = PowerVariogram(1e-4, 1.0)                     # a random walk: (k-1)(2k-1)/(6k)
+    >>> round(lag_cost(g, walk) / 1e-4, 12)
+    2.1875
+    """
+    if not isinstance(g, Filter):
+        raise TypeError(f"g: expected a Filter, got {type(g).__name__}")
+    t = check_truth(truth, "truth")
+    if isinstance(t, float):
+        return t * t * g.lag**2
+    if isinstance(t, PowerVariogram) and t.exponent == 2.0:
+        return t.scale * g.lag**2
+    return _vg.taps_bias(g.taps(), t)
+
+
 def msd_ratio(g: Filter, h: Filter, speed: float, noise: float) -> float:
     """The MSD of filter ``g`` over that of filter ``h``, on the same stream.
 
@@ -708,8 +827,9 @@ def msd_ratio(g: Filter, h: Filter, speed: float, noise: float) -> float:
     g, h : Filter
         E.g. a model with a regularizer (:func:`total_filter`, :func:`feedback`)
         and the model alone (:func:`exponential_filter`).
-    speed : float
-        The truth's speed ``v`` per frame, ``>= 0``.
+    speed : float or PowerVariogram or callable
+        The truth's speed ``v`` per frame, ``>= 0``, or its variogram
+        (:func:`lag_cost`).
     noise : float
         ``sigma^2 s``, the variance per frame of the i.i.d. error, ``>= 0``.
 
@@ -717,7 +837,8 @@ def msd_ratio(g: Filter, h: Filter, speed: float, noise: float) -> float:
     -------
     float
         ``(v^2 L_g^2 + noise N_g) / (v^2 L_h^2 + noise N_h)`` (docs/theory.md,
-        Propositions T2 and T5); NaN where the denominator is 0 (a static,
+        Propositions T2 and T5; with a variogram the lag terms are
+        :func:`lag_cost`, T15); NaN where the denominator is 0 (a static,
         noise-free stream: nothing to compare).
 
     Raises
@@ -737,7 +858,7 @@ def msd_ratio(g: Filter, h: Filter, speed: float, noise: float) -> float:
     for name, f in (("g", g), ("h", h)):
         if not isinstance(f, Filter):
             raise TypeError(f"{name}: expected a Filter, got {type(f).__name__}")
-    speed = check_positive(speed, "speed")
+    speed = check_truth(speed, "speed")
     noise = check_positive(noise, "noise")
     base = h.msd(speed, noise)
     return g.msd(speed, noise) / base if base > 0 else math.nan
@@ -750,8 +871,8 @@ def noise_from_msd(msd: float, speed: float, model: Filter) -> float:
     ----------
     msd : float
         The measured mean squared deviation of the model alone, ``>= 0``.
-    speed : float
-        The truth's speed ``v`` per frame, ``>= 0``.
+    speed : float or PowerVariogram or callable
+        The truth's speed ``v`` per frame, ``>= 0``, or its variogram.
     model : Filter
         The model's filter ``h`` (e.g. :func:`exponential_filter`), stable.
 
@@ -759,7 +880,8 @@ def noise_from_msd(msd: float, speed: float, model: Filter) -> float:
     -------
     float
         ``max(msd - v^2 L_h^2, 0) / N_h``: Proposition T2 solved for the noise
-        (docs/theory.md); 0 where the lag alone accounts for the MSD.
+        (docs/theory.md); with a variogram the lag term is :func:`lag_cost`
+        (T15); 0 where the lag alone accounts for the MSD.
 
     Raises
     ------
@@ -779,12 +901,12 @@ def noise_from_msd(msd: float, speed: float, model: Filter) -> float:
     if not isinstance(model, Filter):
         raise TypeError(f"model: expected a Filter, got {type(model).__name__}")
     msd = check_positive(msd, "msd")
-    speed = check_positive(speed, "speed")
+    speed = check_truth(speed, "speed")
     gain = model.noise_gain
     if not math.isfinite(gain):
         raise ValueError("model: expected a stable filter (finite noise gain), got poles "
                          f"{model.poles.tolist()}")
-    return max(msd - speed * speed * model.lag**2, 0.0) / gain
+    return max(msd - lag_cost(model, speed), 0.0) / gain
 
 
 def _check_memory(memory: Any) -> float:
@@ -812,7 +934,7 @@ def predicted_ratio(
     k : int or array_like of int
         Window size(s), ``>= 1``.
     sigma, speed, n, r
-        As in :func:`predicted_msd`.
+        As in :func:`predicted_msd` (``speed`` may be a truth variogram).
     feed : {"raw", "corrected"}, optional
         SSR's feed.
     memory : float, optional
@@ -841,7 +963,7 @@ def predicted_ratio(
     """
     msd = predicted_msd(k, sigma, speed, n, r, feed=feed, memory=memory, loop=loop)
     # The model alone: the exponential filter's MSD (the observations' for memory 0).
-    base = exponential_filter(memory).msd(check_positive(speed, "speed"), _noise_total(
+    base = exponential_filter(memory).msd(check_truth(speed, "speed"), _noise_total(
         check_positive(sigma, "sigma"), *check_dims(n, r)))
     with np.errstate(invalid="ignore", divide="ignore"):
         out = np.asarray(msd) / base
@@ -850,6 +972,7 @@ def predicted_ratio(
 
 def help_threshold(
     k: int, n: int, r: int, *, feed: str = "raw", memory: float = 0.0, loop: str = "cascade",
+    exponent: float = 2.0,
 ) -> float:
     r"""The noise-to-speed ratio above which SSR lowers the MSD.
 
@@ -861,37 +984,50 @@ def help_threshold(
         The Grassmannian G(n, r).
     feed, memory, loop
         As in :func:`predicted_ratio`.
+    exponent : float, optional
+        The exponent ``alpha`` in ``(0, 2]`` of the truth's variogram
+        ``a l^alpha`` (:class:`PowerVariogram`); 2 (default): a geodesic, ``a = v^2``.
 
     Returns
     -------
     float
-        ``(sigma / v)*``: SSR helps when ``sigma / v`` exceeds it and hurts
-        below it; ``inf`` if it never helps (its noise gain is not below the
-        model's own).
+        ``(sigma / sqrt(a))*``, for a geodesic ``(sigma / v)*``: SSR helps when
+        ``sigma / sqrt(a)`` exceeds it and hurts below it; ``inf`` if it never
+        helps (its noise gain is not below the model's own).
 
     Notes
     -----
     ``MSD_g < MSD_h`` iff ``sigma^2 s (N_h - N_g) > v^2 (L_g^2 - L_h^2)``, so
     the boundary is ``(sigma / v)* = sqrt((L_g^2 - L_h^2) / (s (N_h - N_g)))``
     (docs/theory.md, Propositions T3 and T5). Open loop, raw feed:
-    ``sqrt(k (k - 1)^2 / (4 s (k - 1))) = sqrt(k (k - 1) / (4 s))``.
+    ``sqrt(k (k - 1)^2 / (4 s (k - 1))) = sqrt(k (k - 1) / (4 s))``. For a
+    truth of variogram ``a l^alpha`` the lag costs are ``a B_g`` and ``a B_h``
+    with ``B`` the unit-scale :func:`lag_cost` (Proposition T15), and the
+    boundary is ``sqrt((B_g - B_h) / (s (N_h - N_g)))``.
 
     Examples
     --------
     >>> round(help_threshold(8, 16, 2), 6)                    # sqrt(56 / 112)
     0.707107
+    >>> round(help_threshold(8, 16, 2, exponent=1.0), 6)      # sqrt(2.1875 / (28 * 7 / 8))
+    0.298807
     """
     k = check_window_size(k, "k")
     if k < 2:
         raise ValueError(f"k: expected a window k >= 2 (k = 1 is no regularization), got {k}")
     n, r = check_dims(n, r)
     beta = _check_memory(memory)
+    unit = PowerVariogram(1.0, exponent)
     g = total_filter(k, feed=feed, memory=beta, loop=loop)
     h = exponential_filter(beta)
     gain = h.noise_gain - g.noise_gain
     if not gain > 0:
         return math.inf
-    return math.sqrt(max(g.lag**2 - h.lag**2, 0.0) / (r * (n - r) * gain))
+    if unit.exponent == 2.0:
+        extra = g.lag**2 - h.lag**2
+    else:
+        extra = lag_cost(g, unit) - lag_cost(h, unit)
+    return math.sqrt(max(extra, 0.0) / (r * (n - r) * gain))
 
 
 def memory_from_step_response(response: ArrayLike) -> float:
@@ -942,9 +1078,6 @@ def memory_from_step_response(response: ArrayLike) -> float:
 #: Distances :func:`diagnose` can measure a stream with.
 METRICS = ("auto", "projection", "frobenius")
 
-# The memory is fitted on [0, _BETA_MAX]: beyond it the errors decorrelate over
-# more than ~200 frames, which no stream of a few hundred frames can resolve.
-_BETA_MAX = 0.995
 
 
 @dataclass(frozen=True)
@@ -954,7 +1087,8 @@ class Diagnosis:
     Attributes
     ----------
     speed : float
-        ``v``, the truth's speed (distance per frame).
+        ``sqrt(gamma_u(1))``, the truth's root-mean-square step per frame (for a
+        geodesic, ``truth_exponent = 2``, its speed ``v``).
     noise : float
         ``sigma^2 s``, the variance per frame of the i.i.d. error that enters
         the model (summed over the ``s`` coordinates).
@@ -982,6 +1116,10 @@ class Diagnosis:
         The lags, the measured ``E d(S_t, S_(t+l))^2`` and the fitted model.
     metric : str
         ``"projection"`` (``dist_proj``) or ``"frobenius"``.
+    truth_scale, truth_exponent : float
+        ``a`` and ``alpha`` of the truth's variogram ``gamma_u(l) = a l^alpha``
+        (:class:`PowerVariogram`; docs/theory.md, Proposition T17); their
+        intervals are ``intervals["truth_scale"]`` and ``intervals["truth_exponent"]``.
     """
 
     speed: float
@@ -998,16 +1136,39 @@ class Diagnosis:
     variogram: Array
     fitted: Array
     metric: str
+    truth_scale: float = math.nan
+    truth_exponent: float = 2.0
+
+    @property
+    def truth(self) -> PowerVariogram:
+        """The truth's fitted variogram, ``truth_scale * l ** truth_exponent``."""
+        return PowerVariogram(self.truth_scale, self.truth_exponent)
+
+    @property
+    def truth_part(self) -> Array:
+        """The truth's share of the fitted stream variogram at :attr:`lags`: its
+        variogram seen through the memory (docs/theory.md, Proposition T16)."""
+        return self.truth_scale * _vg.memory_variogram(
+            self.lags, self.memory, PowerVariogram(1.0, self.truth_exponent))
+
+    @property
+    def error_part(self) -> Array:
+        """The errors' share, ``2 c (1 - beta^l)``, at :attr:`lags`."""
+        return 2.0 * self.error_variance * (1.0 - self.memory**self.lags)
 
     def predicted_ratio(self, k: int, feed: str = "raw", loop: str = "cascade") -> float:
         """The predicted MSD ratio of SSR with window ``k`` on a model like this stream's.
 
         ``loop="cascade"`` (default) is SSR applied to the recorded stream;
         ``"feedback"`` is SSR inside the model's loop, valid when the model's
-        memory is the exponential recursion the fit assumes.
+        memory is the exponential recursion the fit assumes. The lag costs are
+        those of the fitted truth variogram (:func:`lag_cost`); NaN when the
+        stream is not identifiable (:attr:`reason` says why).
         """
+        if not self.identifiable:
+            return math.nan
         g = total_filter(k, feed=feed, memory=self.memory, loop=loop)
-        return msd_ratio(g, exponential_filter(self.memory), self.speed, self.noise)
+        return msd_ratio(g, exponential_filter(self.memory), self.truth, self.noise)
 
 
 def _stream(states: Any, metric: str) -> tuple[Array, str]:
@@ -1067,76 +1228,75 @@ def _sq_distances(X: Array, max_lag: int, metric: str) -> Array:
     return D
 
 
-def _fit_variogram(lags: Array, gamma: Array) -> tuple[float, float, float, Array]:
-    """Fit ``gamma(l) = v^2 l^2 + 2 c (1 - beta^l)``; returns ``v^2, c, beta`` and the fit.
+#: The largest window the diagnostic scans; a best window beyond it is not determined.
+_DIAG_MAX_WINDOW = 4096
+#: A truth part of the fitted variogram below this fraction of the fit at the largest lag
+#: is numerically 0: the stream does not resolve the truth's motion.
+_RESOLVED = 1e-9
 
-    Weighted least squares on relative residuals (the variogram spans orders of
-    magnitude). For a fixed ``beta`` the model is linear in ``(v^2, c) >= 0``:
-    its 2 x 2 normal equations are solved in closed form for a whole grid of
-    ``beta`` at once (a negative coefficient falls back to the fit with that
-    coefficient 0, the non-negative solution of a two-column problem), and
-    ``beta`` is refined on two finer grids around the best point (to about
-    1e-5 of its range).
+
+def _raw_cascade_noise_gains(beta: float, kmax: int) -> Array:
+    """:func:`cascade_raw_noise_gain` for every ``k = 1..kmax`` at once (prefix sums)."""
+    k = np.arange(1, kmax + 1, dtype=np.float64)
+    tau = np.arange(kmax, dtype=np.float64)
+    bt = beta**tau if beta > 0 else (tau == 0).astype(np.float64)
+    c0 = np.concatenate([[0.0], np.cumsum(bt[1:])])              # sum_(tau<k) beta^tau
+    c1 = np.concatenate([[0.0], np.cumsum(tau[1:] * bt[1:])])
+    pairs = k + 2.0 * (k * c0 - c1)
+    return (1.0 - beta) / (1.0 + beta) * pairs / (k * k)
+
+
+def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = True) -> dict:
+    """Best post-hoc window and its ratio per feed for the fitted stream (T15 to T17).
+
+    NaN where the fit does not determine them: a truth that does not move at the
+    lags measured (``resolved`` False, or ``truth.scale == 0``), or a best
+    window beyond :data:`_DIAG_MAX_WINDOW` (then for both feeds: the corrected
+    feed's recursion would need impulse responses longer than any stream).
     """
-    w = 1.0 / np.maximum(gamma, np.finfo(np.float64).tiny)
-    y = gamma * w  # = 1 where gamma > 0
-
-    def solve(betas: Array) -> tuple[Array, Array, Array]:
-        a1 = (lags * lags * w)[None, :]
-        a2 = 2.0 * (1.0 - betas[:, None] ** lags[None, :]) * w[None, :]
-        s11, s12, s22 = np.sum(a1 * a1, axis=1), np.sum(a1 * a2, axis=1), np.sum(a2 * a2, axis=1)
-        t1, t2 = np.sum(a1 * y, axis=1), np.sum(a2 * y, axis=1)
-        det = s11 * s22 - s12 * s12
-        with np.errstate(divide="ignore", invalid="ignore"):
-            v2 = np.where(det > 0, (s22 * t1 - s12 * t2) / det, -1.0)
-            c = np.where(det > 0, (s11 * t2 - s12 * t1) / det, -1.0)
-            only_c = np.where(s22 > 0, np.maximum(t2, 0.0) / s22, 0.0)
-            only_v = np.where(s11 > 0, np.maximum(t1, 0.0) / s11, 0.0)
-        both = (v2 >= 0) & (c >= 0)
-        cands = [
-            (np.where(both, v2, np.nan), np.where(both, c, np.nan)),
-            (np.zeros_like(v2), only_c),
-            (only_v, np.zeros_like(c)),
-        ]
-        best_r = np.full(betas.shape, np.inf)
-        best_v, best_c = np.zeros_like(v2), np.zeros_like(c)
-        for cv, cc in cands:
-            res = np.sum((a1 * cv[:, None] + a2 * cc[:, None] - y) ** 2, axis=1)
-            res = np.where(np.isnan(res), np.inf, res)
-            take = res < best_r
-            best_r = np.where(take, res, best_r)
-            best_v, best_c = np.where(take, cv, best_v), np.where(take, cc, best_c)
-        return best_r, best_v, best_c
-
-    grid = np.concatenate([np.linspace(0.0, 0.9, 91), 1.0 - np.geomspace(0.1, 1 - _BETA_MAX, 60)])
-    for _ in range(3):  # the grid, then two finer grids around its best point
-        res, v2s, cs = solve(grid)
-        i = int(np.argmin(res))
-        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-        beta, v2, c = float(grid[i]), float(v2s[i]), float(cs[i])
-        grid = np.linspace(lo, hi, 41)
-    fitted = v2 * lags * lags + 2.0 * c * (1.0 - beta**lags)
-    return v2, c, beta, fitted
-
-
-def _predict(v2: float, noise: float, beta: float) -> dict:
-    """Best post-hoc window and its ratio per feed for the fitted stream."""
+    nan = {f"{kind}/{feed}": math.nan for feed in FEEDS for kind in ("best_window", "ratio")}
+    if noise <= 0:
+        # Nothing to average: any window only adds lag.
+        return {f"{kind}/{feed}": 1.0 if kind == "ratio" else 1
+                for feed in FEEDS for kind in ("best_window", "ratio")}
+    if truth.scale <= 0 or not resolved:
+        return nan
     out: dict = {}
-    v = math.sqrt(v2)
-    base = exponential_filter(beta).msd(v, noise)
-    for feed in FEEDS:
-        if noise <= 0:
-            k = 1  # nothing to average: any window only adds lag
-        elif v2 == 0:
-            k = math.inf
-        else:
-            k = _scan_windows(v, noise, feed, beta, "cascade", 4096)
-        out[f"best_window/{feed}"] = k
-        if math.isfinite(k) and base > 0:
-            g = total_filter(int(k), feed=feed, memory=beta, loop="cascade")
-            out[f"ratio/{feed}"] = msd_ratio(g, exponential_filter(beta), v, noise)
-        else:
-            out[f"ratio/{feed}"] = 0.0 if base > 0 else math.nan
+    # Raw feed: every window at once (T15 after the memory, prefix sums).
+    kmax = 256
+    while True:
+        msd = _vg.raw_window_bias(beta, truth, kmax) + noise * _raw_cascade_noise_gains(
+            beta, kmax)
+        i = int(np.argmin(msd))
+        if i < kmax - 1 or kmax >= _DIAG_MAX_WINDOW:
+            break
+        kmax *= 4
+    if i == kmax - 1:
+        return nan
+    else:
+        out["best_window/raw"], out["ratio/raw"] = i + 1, float(msd[i] / msd[0])
+    base = float(msd[0])
+    # Corrected feed: a recursion; windows scanned until the lag cost alone exceeds the best.
+    best_k, best = 1, base
+    for k in range(2, _DIAG_MAX_WINDOW + 1):
+        f = ssr_filter(k, "corrected")
+        try:
+            taps = f.taps()
+        except ValueError:  # its impulse response outlasts any stream: not determined
+            best_k = -1
+            break
+        lag_term = _vg.memory_bias(taps, beta, truth)
+        if lag_term > best:
+            break
+        value = lag_term + noise * total_filter(k, feed="corrected", memory=beta).noise_gain
+        if value < best:
+            best_k, best = k, value
+    else:
+        best_k = -1
+    if best_k < 0:
+        out["best_window/corrected"], out["ratio/corrected"] = math.nan, math.nan
+    else:
+        out["best_window/corrected"], out["ratio/corrected"] = best_k, best / base
     return out
 
 
@@ -1374,11 +1534,19 @@ def diagnose_distances(
     lags = np.arange(1, max_lag + 1, dtype=np.float64)
 
     def estimate(gamma: Array) -> tuple[dict, Array]:
-        v2, c, beta, fitted = _fit_variogram(lags, gamma)
+        fit = _vg.fit_stream(lags, gamma)
+        beta, c = fit.memory, fit.error_variance
         noise = c * (1.0 + beta) / (1.0 - beta)
-        est = {"speed": math.sqrt(v2), "noise": noise, "memory": beta, "error_variance": c}
-        est.update(_predict(v2, noise, beta))
-        return est, fitted
+        est = {"speed": math.sqrt(fit.scale), "noise": noise, "memory": beta,
+               "error_variance": c, "truth_scale": fit.scale,
+               "truth_exponent": fit.exponent}
+        # The truth's share at the largest lag, against the variogram there: a share that is
+        # numerically 0 is a truth the stream does not resolve.
+        est["truth_part"] = float(fit.fitted[-1] - 2.0 * c * (1.0 - beta ** lags[-1]))
+        est["variogram_end"] = float(fit.fitted[-1])
+        resolved = est["truth_part"] > _RESOLVED * est["variogram_end"]
+        est.update(_predict(PowerVariogram(fit.scale, fit.exponent), noise, beta, resolved))
+        return est, fit.fitted
 
     gamma = D.mean(axis=1)
     est, fitted = estimate(gamma)
@@ -1389,20 +1557,21 @@ def diagnose_distances(
                 for idx in block_bootstrap_indices(m, min(b, m), n_boot, g)]
         for key in est:
             vals = np.array([rep[key] for rep in reps], dtype=np.float64)
-            with np.errstate(invalid="ignore"):
-                intervals[key] = (float(np.nanpercentile(vals, 2.5)),
-                                  float(np.nanpercentile(vals, 97.5)))
+            vals = vals[np.isfinite(vals)]
+            intervals[key] = ((float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5)))
+                              if vals.size else (math.nan, math.nan))
     else:
         intervals = {key: (math.nan, math.nan) for key in est}
-    reason = "ok"
-    if est["memory"] ** max_lag > 0.05:
-        reason = (f"the errors have not decorrelated within max_lag = {max_lag} frames "
-                  f"(memory {est['memory']:.3f}); record a longer stream or raise max_lag")
-    elif n_boot and est["ratio/raw"] > 0:
-        lo, hi = intervals["ratio/raw"]
-        if not (lo > 0 and hi / lo <= 2.0):
-            reason = (f"the predicted ratio is not determined (95 % interval {lo:.3g} to "
-                      f"{hi:.3g}); record a longer stream")
+    reason = _unidentifiable(est, intervals, max_lag, n_boot, reps if n_boot else [])
+    for aux in ("truth_part", "variogram_end"):  # the check's inputs, not estimates
+        del est[aux]
+        intervals.pop(aux, None)
+    if reason != "ok":
+        # Never a finite-looking prediction from a stream that cannot tell.
+        for key in est:
+            if key.startswith(("best_window/", "ratio/")):
+                est[key] = math.nan
+                intervals[key] = (math.nan, math.nan)
     return Diagnosis(
         speed=est["speed"],
         noise=est["noise"],
@@ -1418,4 +1587,32 @@ def diagnose_distances(
         variogram=gamma,
         fitted=fitted,
         metric=metric,
+        truth_scale=est["truth_scale"],
+        truth_exponent=est["truth_exponent"],
     )
+
+
+def _unidentifiable(est: dict, intervals: dict, max_lag: int, n_boot: int,
+                    reps: list) -> str:
+    """Why the stream does not determine the predictions, or ``"ok"`` (Proposition T17)."""
+    beta = est["memory"]
+    if est["noise"] > 0 and beta**max_lag > 0.05:
+        return (f"the errors have not decorrelated within max_lag = {max_lag} frames "
+                f"(memory {beta:.3f}); record a longer stream or raise max_lag")
+    if est["noise"] > 0 and not est["truth_part"] > _RESOLVED * est["variogram_end"]:
+        return (f"the truth's motion is not resolved: the fitted variogram has no truth part "
+                f"over lags 1 to {max_lag} (a static truth, or one that moves less than the "
+                f"errors show); the best window is longer than this stream can tell")
+    if est["noise"] > 0 and not math.isfinite(est["best_window/raw"]):
+        return (f"the predicted best window exceeds {_DIAG_MAX_WINDOW} frames (the truth "
+                f"barely moves against the errors); record a longer stream")
+    if n_boot and est["noise"] > 0:
+        bad = sum(not math.isfinite(r["ratio/raw"]) for r in reps)
+        if bad > 0.025 * len(reps):
+            return (f"in {bad} of {len(reps)} bootstrap replicates the fit leaves the best "
+                    f"window undetermined (no truth motion resolved); record a longer stream")
+        lo, hi = intervals["ratio/raw"]
+        if not (lo > 0 and hi / lo <= 2.0):
+            return (f"the predicted ratio is not determined (95 % interval {lo:.3g} to "
+                    f"{hi:.3g}); record a longer stream")
+    return "ok"

@@ -545,7 +545,12 @@ def test_experiments_recipe_runs_as_written():
 # ------------------------------------------------- the diagnostic's statistics, piece by piece
 # Found untested by a mutation run (docs/mutation.md): the variogram fit on exact model
 # curves, the lagged distances against explicit loops, the bootstrap's degenerate case.
-from grassmann_ssr.theory import _fit_variogram, _sq_distances  # noqa: E402
+from grassmann_ssr.theory import _sq_distances  # noqa: E402
+from grassmann_ssr.variogram import (  # noqa: E402
+    PowerVariogram,
+    fit_stream,
+    memory_variogram,
+)
 
 
 @pytest.mark.parametrize(("v2", "c", "beta"), [
@@ -556,19 +561,46 @@ from grassmann_ssr.theory import _fit_variogram, _sq_distances  # noqa: E402
     (0.0, 7e-4, 0.3),  # pure noise: no motion term
 ])
 def test_fit_variogram_recovers_an_exact_model(v2, c, beta):
+    # The geodesic model of T8 (exponent fixed at 2) on exact model curves.
     lags = np.arange(1.0, 33.0)
     b = 0.0 if beta is None else beta
     gamma = v2 * lags**2 + 2 * c * (1 - b**lags)
-    v2_f, c_f, beta_f, fitted = _fit_variogram(lags, gamma)
-    assert v2_f >= 0 and c_f >= 0 and 0 <= beta_f < 1
+    fit = fit_stream(lags, gamma, exponent=2.0)
+    v2_f, c_f, beta_f = fit.scale, fit.error_variance, fit.memory
+    assert v2_f >= 0 and c_f >= 0 and 0 <= beta_f < 1 and fit.exponent == 2.0
     # The fit is the model at the returned parameters, and it reproduces the curve.
-    np.testing.assert_allclose(fitted, v2_f * lags**2 + 2 * c_f * (1 - beta_f**lags),
-                               rtol=1e-14)
-    np.testing.assert_allclose(fitted, gamma, rtol=1e-4)
+    np.testing.assert_allclose(fit.fitted, v2_f * lags**2 + 2 * c_f * (1 - beta_f**lags),
+                               rtol=1e-9)
+    np.testing.assert_allclose(fit.fitted, gamma, rtol=1e-4)
     assert v2_f == pytest.approx(v2, rel=1e-3, abs=1e-9 * c)
     assert c_f == pytest.approx(c, rel=1e-3, abs=1e-9 * v2)
     if beta is not None and c > 0:
         assert beta_f == pytest.approx(beta, abs=1e-4)
+
+
+@pytest.mark.parametrize(("a", "alpha", "c", "beta"), [
+    (1e-4, 2.0, 1e-3, 0.5),    # a geodesic: the exponent is found to be 2
+    (1e-5, 1.0, 1e-4, 0.5),    # a random walk behind a memory
+    (1e-5, 1.4, 3e-4, 0.8),
+    (2e-6, 0.6, 1e-4, 0.0),    # open loop, a truth that turns back on itself
+    (3e-6, 1.5, 0.0, None),    # no error term
+])
+def test_fit_stream_recovers_the_truth_variogram_and_the_memory(a, alpha, c, beta):
+    # T17 on exact model curves, a power truth seen through the memory (T16) plus the
+    # errors: every parameter is recovered, and the fit is the model at them.
+    lags = np.arange(1.0, 41.0)
+    b = 0.0 if beta is None else beta
+    gamma = a * memory_variogram(lags, b, PowerVariogram(1.0, alpha)) + 2 * c * (1 - b**lags)
+    fit = fit_stream(lags, gamma)
+    np.testing.assert_allclose(fit.fitted, gamma, rtol=1e-4)
+    assert fit.exponent == pytest.approx(alpha, abs=2e-3)
+    assert fit.scale == pytest.approx(a, rel=1e-2)
+    assert fit.error_variance == pytest.approx(c, rel=1e-2, abs=1e-9)
+    if beta is not None and c > 0:
+        assert fit.memory == pytest.approx(beta, abs=1e-3)
+    model = fit.scale * memory_variogram(lags, fit.memory, PowerVariogram(1.0, fit.exponent)) \
+        + 2 * fit.error_variance * (1 - fit.memory**lags)
+    np.testing.assert_allclose(fit.fitted, model, rtol=1e-12)
 
 
 @pytest.mark.parametrize("metric", ["projection", "frobenius"])
@@ -707,7 +739,7 @@ def test_diagnosis_predicted_ratio_defaults_and_a_static_exact_stream():
         assert d.predicted_ratio(k) == pytest.approx(want, rel=1e-13)
         assert d.predicted_ratio(k) == d.predicted_ratio(k, "raw", "cascade")
     # A static stream without noise: the model's MSD is 0, so no ratio is defined.
-    static = dataclasses.replace(d, speed=0.0, noise=0.0)
+    static = dataclasses.replace(d, speed=0.0, truth_scale=0.0, noise=0.0)
     assert math.isnan(static.predicted_ratio(3))
 
 
@@ -821,7 +853,8 @@ def test_fit_variogram_is_the_constrained_least_squares_optimum(v2, c, beta, wob
     gamma = gamma * (1 + wobble * np.sin(1.7 * lags))
     if v2 == 0:
         gamma = gamma + wobble * 2 * c * lags / lags[-1]
-    v2_f, c_f, beta_f, fitted = _fit_variogram(lags, gamma)
+    fit = fit_stream(lags, gamma, exponent=2.0)  # the geodesic model (T8)
+    v2_f, c_f, beta_f, fitted = fit.scale, fit.error_variance, fit.memory, fit.fitted
     res_f = float(np.sum((fitted / gamma - 1) ** 2))
     res_o, beta_o, (v2_o, c_o) = _nnls_fit(lags, gamma)
     assert v2_f >= 0 and c_f >= 0
@@ -858,25 +891,34 @@ def test_diagnosis_is_consistent_with_its_fit_and_the_laws():
     assert d.metric == "projection" and d.identifiable and d.reason == "ok"
     np.testing.assert_array_equal(d.lags, lags)
     np.testing.assert_array_equal(d.variogram, D.mean(axis=1))
-    np.testing.assert_allclose(d.fitted, d.speed**2 * lags**2
-                               + 2 * d.error_variance * (1 - d.memory**lags), rtol=1e-13)
+    np.testing.assert_allclose(d.fitted, d.truth_part + d.error_part, rtol=1e-12)
+    np.testing.assert_allclose(d.error_part, 2 * d.error_variance * (1 - d.memory**lags),
+                               rtol=1e-15)
+    np.testing.assert_allclose(d.truth_part, d.truth_scale * memory_variogram(
+        lags, d.memory, PowerVariogram(1.0, d.truth_exponent)), rtol=1e-15)
+    assert d.speed == pytest.approx(math.sqrt(d.truth_scale), rel=1e-15)
+    assert d.truth == PowerVariogram(d.truth_scale, d.truth_exponent)
     assert d.noise == pytest.approx(d.error_variance * (1 + d.memory) / (1 - d.memory),
                                     rel=1e-14)
     assert d.sigma == pytest.approx(math.sqrt(d.noise / (r * (n - r))), rel=1e-15)
     for feed in ("raw", "corrected"):
         k = d.best_window[feed]
-        assert k == optimal_window(d.sigma, d.speed, n, r, feed=feed, memory=d.memory)
-        assert d.ratio[feed] == pytest.approx(d.predicted_ratio(k, feed), rel=1e-13)
+        # The diagnostic's own scans (prefix sums, T15 after the memory) against the laws'
+        # (a Filter per window, its truncated impulse response).
+        assert k == optimal_window(d.sigma, d.truth, n, r, feed=feed, memory=d.memory)
+        assert d.ratio[feed] == pytest.approx(d.predicted_ratio(k, feed), rel=1e-9)
         assert d.ratio[feed] == pytest.approx(
-            predicted_ratio(k, d.sigma, d.speed, n, r, feed=feed, memory=d.memory), rel=1e-12)
+            predicted_ratio(k, d.sigma, d.truth, n, r, feed=feed, memory=d.memory), rel=1e-9)
     assert all(math.isnan(lo) and math.isnan(hi) for lo, hi in d.intervals.values())
-    assert set(d.intervals) == {"speed", "noise", "memory", "error_variance",
-                                "best_window/raw", "best_window/corrected", "ratio/raw",
-                                "ratio/corrected"}
-    # Pure noise (no motion): the longer the window the better; pure motion: k = 1.
+    assert set(d.intervals) == {"speed", "noise", "memory", "error_variance", "truth_scale",
+                                "truth_exponent", "best_window/raw", "best_window/corrected",
+                                "ratio/raw", "ratio/corrected"}
+    # Pure noise (no motion): no truth part, so no best window: NaN with the reason, never
+    # a finite-looking ratio of 0 or an infinite window; pure motion: k = 1.
     d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=0)
-    assert d.speed == 0.0 and d.best_window == {"raw": math.inf, "corrected": math.inf}
-    assert d.ratio == {"raw": 0.0, "corrected": 0.0}
+    assert not d.identifiable and d.reason.startswith("the truth's motion is not resolved")
+    assert all(math.isnan(x) for x in (*d.best_window.values(), *d.ratio.values()))
+    assert math.isnan(d.predicted_ratio(4))
     d = diagnose_distances(_model_distances(lags, 3e-5, 0.0, 0.0, 16), n_boot=0)
     assert d.noise == 0.0 and d.best_window == {"raw": 1, "corrected": 1}
     assert d.ratio == {"raw": 1.0, "corrected": 1.0}
@@ -891,7 +933,7 @@ def test_diagnose_distances_bootstrap_is_percentiles_of_resampled_fits():
     rng = np.random.default_rng(50)
     lags = np.arange(1.0, 5.0)
     m = 420  # T = 424, T^(1/3) = 7.51: the default block is 8 > max_lag = 4
-    D = _model_distances(lags, 2e-5, 3e-4, 0.5, m, rng, spread=0.3)
+    D = _model_distances(lags, 2e-5, 3e-4, 0.3, m, rng, spread=0.3)
     for block, got in ((8, diagnose_distances(D, n_boot=8, rng=7)),
                        (4, diagnose_distances(D, n_boot=8, block=4, rng=7))):
         reps = [diagnose_distances(D[:, idx], n_boot=0)
@@ -899,6 +941,8 @@ def test_diagnose_distances_bootstrap_is_percentiles_of_resampled_fits():
         for key, get in (("speed", lambda e: e.speed), ("noise", lambda e: e.noise),
                          ("memory", lambda e: e.memory),
                          ("error_variance", lambda e: e.error_variance),
+                         ("truth_scale", lambda e: e.truth_scale),
+                         ("truth_exponent", lambda e: e.truth_exponent),
                          ("ratio/raw", lambda e: e.ratio["raw"]),
                          ("best_window/corrected", lambda e: e.best_window["corrected"])):
             vals = np.array([get(e) for e in reps], dtype=float)
@@ -921,11 +965,17 @@ def test_diagnose_distances_reasons_name_the_cause():
     a, b = rng.lognormal(0, 3, 12), rng.lognormal(0, 3, 12)
     D = (np.outer(lags**2, a) * 1e-5 + np.outer(2 * (1 - 0.2**lags), b) * 3e-4)
     d = diagnose_distances(D, n_boot=15, block=4, rng=3)
-    lo, hi = d.intervals["ratio/raw"]
-    assert d.ratio["raw"] > 0 and not (lo > 0 and hi / lo <= 2.0)
-    assert d.reason == (f"the predicted ratio is not determined (95 % interval {lo:.3g} to "
-                        f"{hi:.3g}); record a longer stream")
-    assert not d.identifiable
+    point = diagnose_distances(D, n_boot=0)
+    assert point.identifiable and point.ratio["raw"] > 0   # no bootstrap: nothing to doubt
+    import re
+    got = re.fullmatch(r"the predicted ratio is not determined \(95 % interval (\S+) to "
+                       r"(\S+)\); record a longer stream", d.reason)
+    assert got, d.reason
+    lo, hi = float(got[1]), float(got[2])
+    assert not (lo > 0 and hi / lo <= 2.0)
+    # Not identifiable: every prediction NaN, with its interval.
+    assert not d.identifiable and math.isnan(d.ratio["raw"]) and math.isnan(
+        d.best_window["corrected"]) and math.isnan(d.intervals["ratio/raw"][0])
 
 
 def test_diagnose_stream_options_and_messages():
@@ -1031,10 +1081,10 @@ def test_diagnose_distances_checks_its_own_options():
     Z = D.copy()
     Z[:, 3] = 0.0
     assert diagnose_distances(Z, n_boot=0).variogram == pytest.approx(D.mean(axis=1) * 15 / 16)
-    # Pure noise: the ratio is 0 (the longer the window the better), which no interval
-    # can make undetermined.
+    # Pure noise: no truth motion resolved, so no prediction (NaN, and the reason).
     d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=3)
-    assert d.ratio["raw"] == 0.0 and d.identifiable and d.reason == "ok"
+    assert math.isnan(d.ratio["raw"]) and not d.identifiable
+    assert d.reason.startswith("the truth's motion is not resolved")
 
 
 def test_law_messages_and_scalar_returns_with_memory():
@@ -1074,11 +1124,11 @@ def test_remaining_messages_and_warning_free_intervals():
     lags = np.arange(1.0, 9.0)
     D = _model_distances(lags, 1e-5, 3e-4, 0.4, 16)
     assert diagnose_distances(D, n_boot=2, block=1).intervals["speed"][0] > 0  # blocks of 1
-    # Pure noise: every replicate's best window is inf; the intervals come without a warning.
+    # Pure noise: no replicate has a best window; the intervals come without a warning.
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         d = diagnose_distances(_model_distances(lags, 0.0, 5e-4, 0.4, 16), n_boot=3)
-    assert d.best_window["raw"] == math.inf
+    assert math.isnan(d.best_window["raw"]) and math.isnan(d.intervals["best_window/raw"][1])
 
 
 def test_feedbacks_message_and_the_bootstraps_defaults():
@@ -1171,10 +1221,13 @@ def test_the_fit_is_scale_equivariant_and_exact_on_a_pure_drift():
     for a in (1e-8, 1.0, 1e8):  # the one-coefficient fits, at every scale too
         drift = diagnose_distances(a * _model_distances(lags, 4e-6, 0.0, 0.5, 40), n_boot=0,
                                    coordinates=16)
-        assert drift.speed ** 2 == pytest.approx(4e-6 * a, rel=1e-12) and drift.noise == 0.0
+        assert drift.speed ** 2 == pytest.approx(4e-6 * a, rel=1e-12)
+        assert drift.noise <= 1e-9 * drift.variogram[0]
         noise = diagnose_distances(a * _model_distances(lags, 0.0, 3e-4, 0.5, 40), n_boot=0,
                                    coordinates=16)
-        assert noise.speed == 0.0 and noise.memory == pytest.approx(0.5, abs=1e-12)
+        # No truth part to speak of (at most 1e-9 of the variogram at the largest lag).
+        assert noise.speed**2 * lags[-1] ** 2 <= 1e-9 * noise.variogram[-1]
+        assert noise.memory == pytest.approx(0.5, abs=1e-12)
         assert noise.noise == pytest.approx(9e-4 * a, rel=1e-12)
 
 
