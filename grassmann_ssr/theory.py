@@ -1233,6 +1233,11 @@ _DIAG_MAX_WINDOW = 4096
 #: A truth part of the fitted variogram below this fraction of the fit at the largest lag
 #: is numerically 0: the stream does not resolve the truth's motion.
 _RESOLVED = 1e-9
+#: The errors alone "explain the stream as well" when their fit's relative residuals are
+#: within this factor of the full fit's (plus a floor of 1e-6 per lag: rounding).
+_AS_WELL = 1.5
+_CHECK_INPUTS = ("truth_part", "variogram_end", "rss", "errors_only_rss",
+                 "errors_only_memory")
 
 
 def _raw_cascade_noise_gains(beta: float, kmax: int) -> Array:
@@ -1544,6 +1549,8 @@ def diagnose_distances(
         # numerically 0 is a truth the stream does not resolve.
         est["truth_part"] = float(fit.fitted[-1] - 2.0 * c * (1.0 - beta ** lags[-1]))
         est["variogram_end"] = float(fit.fitted[-1])
+        est["rss"], est["errors_only_rss"] = fit.rss, fit.errors_only_rss
+        est["errors_only_memory"] = fit.errors_only_memory
         resolved = est["truth_part"] > _RESOLVED * est["variogram_end"]
         est.update(_predict(PowerVariogram(fit.scale, fit.exponent), noise, beta, resolved))
         return est, fit.fitted
@@ -1563,7 +1570,7 @@ def diagnose_distances(
     else:
         intervals = {key: (math.nan, math.nan) for key in est}
     reason = _unidentifiable(est, intervals, max_lag, n_boot, reps if n_boot else [])
-    for aux in ("truth_part", "variogram_end"):  # the check's inputs, not estimates
+    for aux in _CHECK_INPUTS:  # the checks' inputs, not estimates
         del est[aux]
         intervals.pop(aux, None)
     if reason != "ok":
@@ -1599,6 +1606,19 @@ def _unidentifiable(est: dict, intervals: dict, max_lag: int, n_boot: int,
     if est["noise"] > 0 and beta**max_lag > 0.05:
         return (f"the errors have not decorrelated within max_lag = {max_lag} frames "
                 f"(memory {beta:.3f}); record a longer stream or raise max_lag")
+    slow = est["errors_only_memory"]
+    if est["noise"] > 0 and slow**max_lag > 0.05 and \
+            est["errors_only_rss"] <= _AS_WELL * est["rss"] + 1e-6 * max_lag:
+        return (f"errors alone, with a memory of {slow:.3f} that outlasts max_lag = {max_lag} "
+                f"frames, explain the stream as well as a moving truth does (a truth that "
+                f"wanders like a random walk and errors that decorrelate slowly look alike); "
+                f"record a longer stream or raise max_lag")
+    if est["noise"] > 0 and est["truth_part"] > _RESOLVED * est["variogram_end"] and \
+            est["truth_exponent"] <= _vg.EXPONENT_RANGE[0]:
+        return (f"the truth part of the variogram is flat (its exponent is at the lower end "
+                f"of the range, {_vg.EXPONENT_RANGE[0]}): a truth that barely moves and the "
+                f"errors' plateau look alike; the best window is longer than this stream can "
+                f"tell")
     if est["noise"] > 0 and not est["truth_part"] > _RESOLVED * est["variogram_end"]:
         return (f"the truth's motion is not resolved: the fitted variogram has no truth part "
                 f"over lags 1 to {max_lag} (a static truth, or one that moves less than the "

@@ -370,6 +370,11 @@ class StreamFit:
     memory: float
     error_variance: float
     fitted: Array
+    #: The fit's sum of squared relative residuals.
+    rss: float = math.nan
+    #: The best fit by the errors alone (a static truth): its residuals and its memory.
+    errors_only_rss: float = math.nan
+    errors_only_memory: float = math.nan
 
 
 def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> StreamFit:
@@ -393,6 +398,12 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
     V = _basis(L, alphas, _BETAS)                           # (A, B, L)
     E = 2.0 * (1.0 - betas[:, None] ** lags[None, :])        # (B, L)
     res, a, c = _nnls2(V * w, (E * w)[None, :, :], y)
+    # The errors alone (truth part 0): the one-column fits of every memory.
+    ew = E * w
+    ee, ey = np.sum(ew * ew, axis=1), ew @ y
+    only = np.where(ee > 0, np.maximum(ey, 0.0) / np.where(ee > 0, ee, 1.0), 0.0)
+    e_rss = float(y @ y) - 2 * only * ey + only * only * ee
+    je = int(np.argmin(e_rss))
     i, j = np.unravel_index(int(np.argmin(res)), res.shape)
     al, be = alphas[i], float(betas[j])
     a_lo, a_hi = alphas[max(i - 1, 0)], alphas[min(i + 1, len(alphas) - 1)]
@@ -416,7 +427,7 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
     truth = _power_grid(np.array([al]), L + 1 + _depth(be))[0]
     fitted = sa * memory_variogram(lags.astype(np.intp), be, truth) \
         + 2.0 * sc * (1.0 - be**lags)
-    return StreamFit(sa, al, be, sc, fitted)
+    return StreamFit(sa, al, be, sc, fitted, best, float(e_rss[je]), float(betas[je]))
 
 
 def _power_grid(alphas: Array, m: int) -> Array:

@@ -60,7 +60,7 @@ class Prediction:
         "cascade" (post hoc, on the recorded stream) or "feedback" (inside
         the model's loop, Algorithm 1 of the paper).
     best_window : int or float
-        The best window (``math.inf`` for a static stream).
+        The best window (NaN where the stream does not determine it).
     ratio : float
         Predicted MSD with SSR at that window over the MSD without.
     interval_window, interval_ratio : (float, float)
@@ -80,11 +80,13 @@ def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", 
                 max_window: int = 4096) -> tuple[int | float, float]:
     """The integer window minimising the predicted MSD for ``feed`` and ``loop``, and its ratio.
 
-    Windows are scanned from 1 until the lag term alone, ``v^2 L_g(k)^2``,
-    exceeds the best MSD found (the lag grows with k: no larger window can
-    win), as :func:`grassmann_ssr.theory.optimal_window` scans; the MSD is
-    that of :func:`grassmann_ssr.theory.total_filter` (docs/theory.md, T2 to
-    T5), the ratio :meth:`~grassmann_ssr.theory.Diagnosis.predicted_ratio`.
+    Windows are scanned from 1 until the lag term alone, the lag cost of the
+    fitted truth variogram (:func:`grassmann_ssr.theory.lag_cost`; ``v^2
+    L_g(k)^2`` for a geodesic), exceeds the best MSD found (the cost grows
+    with k: no larger window can win), as
+    :func:`grassmann_ssr.theory.optimal_window` scans; the MSD is that of
+    :func:`grassmann_ssr.theory.total_filter` (docs/theory.md, T2 to T5,
+    T15), the ratio :meth:`~grassmann_ssr.theory.Diagnosis.predicted_ratio`.
 
     Parameters
     ----------
@@ -97,8 +99,9 @@ def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", 
     Returns
     -------
     (int or float, float)
-        The window (1 when the stream has no noise; ``math.inf`` for a static
-        one, with ratio 0) and its predicted MSD ratio.
+        The window (1 when the stream has no noise) and its predicted MSD
+        ratio; both NaN where the diagnosis is not identifiable (its reason
+        says why) or the scan has not settled by ``max_window``.
 
     Examples
     --------
@@ -112,24 +115,25 @@ def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", 
     feed = choice(feed, FEEDS, "feed")
     loop = choice(loop, theory.LOOPS, "loop")
     max_window = check_int(max_window, "max_window", 1)
-    v, noise, beta = d.speed, d.noise, d.memory
-    base = theory.exponential_filter(beta).msd(v, noise)
+    if not d.identifiable:
+        return math.nan, math.nan
+    truth, noise, beta = d.truth, d.noise, d.memory
+    base = theory.exponential_filter(beta).msd(truth, noise)
     if not base > 0:
         return 1, math.nan
     if noise <= 0:
         return 1, 1.0  # nothing to average: any window only adds lag
-    if v == 0:
-        return math.inf, 0.0
     best_k, best = 1, base
     for k in range(2, max_window + 1):
         g = theory.total_filter(k, feed=feed, memory=beta, loop=loop)
-        if v * v * g.lag * g.lag > best:
+        lag_term = theory.lag_cost(g, truth)
+        if lag_term > best:
             break
-        value = g.msd(v, noise)
+        value = lag_term + noise * g.noise_gain
         if value < best:
             best_k, best = k, value
     else:
-        return math.inf, math.nan
+        return math.nan, math.nan
     return best_k, best / base
 
 
@@ -190,6 +194,8 @@ def _interval(iv: tuple[float, float]) -> str:
 
 
 def _window(k: float) -> str:
+    if math.isnan(k):
+        return "no window (not determined)"
     return "any long window" if math.isinf(k) else f"k = {int(k)}"
 
 
@@ -274,7 +280,11 @@ def verdict_lines(d: theory.Diagnosis, *, stream: str = "", preds: list[Predicti
         lines += _wrap("verdict", f"identifiable: {why}")
     else:
         lines += _wrap("verdict", f"NOT identifiable: {d.reason}")
-    lines += _wrap("speed", f"v = {_num(d.speed)} per frame   {_interval(iv.get('speed', nan2))}")
+    lines += _wrap("speed", f"v = {_num(d.speed)} per frame (RMS step)   "
+                            f"{_interval(iv.get('speed', nan2))}")
+    lines += _wrap("truth", f"variogram a l^alpha, alpha = {_num(d.truth_exponent)} (2: constant "
+                            f"speed, 1: a random walk)   "
+                            f"{_interval(iv.get('truth_exponent', nan2))}")
     noise = f"sigma^2 s = {_num(d.noise)} per frame"
     if d.sigma is not None:
         noise += f" (sigma = {_num(d.sigma)}" + (f", s = {coordinates})" if coordinates else ")")
@@ -344,6 +354,8 @@ def record(d: theory.Diagnosis, preds: list[Prediction] | None = None, **extra: 
         "sigma": d.sigma,
         "memory": d.memory,
         "error_variance": d.error_variance,
+        "truth_scale": d.truth_scale,
+        "truth_exponent": d.truth_exponent,
         "intervals": {k: list(v) for k, v in d.intervals.items()},
         "predictions": [
             {"feed": p.feed, "loop": p.loop, "best_window": p.best_window, "ratio": p.ratio,
@@ -400,11 +412,12 @@ def figure(d: theory.Diagnosis, preds: list[Prediction] | None = None, *, title:
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.4), layout="constrained")
         lags = d.lags
         ax1.plot(lags, d.variogram, "o", ms=3.5, color="0.15", label="measured variogram")
-        ax1.plot(lags, d.fitted, "-", color="C0", lw=1.8, label="fit: lag term + error term")
-        lag_term = d.speed ** 2 * lags ** 2
-        err_term = 2.0 * d.error_variance * (1.0 - d.memory ** lags)
+        ax1.plot(lags, d.fitted, "-", color="C0", lw=1.8, label="fit: truth part + error part")
+        lag_term = d.truth_part
+        err_term = d.error_part
         if np.any(lag_term > 0):
-            ax1.plot(lags, lag_term, "--", color="C1", lw=1.2, label="lag term v² l²")
+            ax1.plot(lags, lag_term, "--", color="C1", lw=1.2,
+                     label=f"truth a l^α seen through the memory (α = {d.truth_exponent:.2f})")
         if np.any(err_term > 0):
             ax1.plot(lags, err_term, ":", color="C2", lw=1.5,
                      label="error term 2c(1 - β^l)")

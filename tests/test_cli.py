@@ -109,12 +109,10 @@ def test_feedback_window_is_the_minimum_of_the_predicted_ratio(memory_stream):
 
 
 def test_not_identifiable_is_said_and_advised(tmp_path):
-    rng = np.random.default_rng(2)
-    e, X = np.zeros(8), []
-    for _ in range(200):  # an error memory of 0.995: no decorrelation within the lags
-        e = 0.995 * e + rng.normal(size=8)
-        X.append(e.copy())
-    np.save(tmp_path / "slow.npy", np.array(X))
+    # A static state with white noise: the truth part of the variogram is flat, which the
+    # errors' plateau explains as well (docs/theory.md, T17: not identifiable).
+    rng = np.random.default_rng(5)
+    np.save(tmp_path / "slow.npy", 3.0 + 0.01 * rng.normal(size=(200, 5)))
     code, out, err = run("diagnose", str(tmp_path / "slow.npy"), "--n-boot", "20")
     assert code == 0, err
     assert "verdict  NOT identifiable:" in out
@@ -253,7 +251,8 @@ def test_plot_without_matplotlib_is_a_usage_error(tmp_path, bases, monkeypatch):
 
 
 def test_json_strict_numbers(tmp_path):
-    # A static stream (no motion): the best window is infinite; JSON has no Infinity.
+    # A static stream (no motion): the truth's motion is not resolved, so no best window
+    # (null in JSON, never a finite-looking number); JSON has no Infinity and no NaN.
     rng = np.random.default_rng(5)
     np.save(tmp_path / "static.npy", 3.0 + 0.01 * rng.normal(size=(200, 5)))
     code, _, err = run("diagnose", str(tmp_path / "static.npy"), "--n-boot", "0",
@@ -263,7 +262,8 @@ def test_json_strict_numbers(tmp_path):
     rec = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON: {c}"))
     assert rec["intervals"]["speed"] == [None, None]  # NaN without a bootstrap: null
     windows = [p["best_window"] for p in rec["predictions"]]
-    assert all(isinstance(w, int) or w == "inf" for w in windows)
+    assert not rec["identifiable"]
+    assert windows == [None] * 4 and [p["ratio"] for p in rec["predictions"]] == [None] * 4
     assert math.isfinite(rec["memory"])
 
 
