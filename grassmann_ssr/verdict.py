@@ -417,7 +417,8 @@ def figure(d: theory.Diagnosis, preds: list[Prediction] | None = None, *, title:
         err_term = d.error_part
         if np.any(lag_term > 0):
             ax1.plot(lags, lag_term, "--", color="C1", lw=1.2,
-                     label=f"truth a l^α seen through the memory (α = {d.truth_exponent:.2f})")
+                     label=f"truth a l^\u03b1 seen through the memory "
+                           f"(\u03b1 = {d.truth_exponent:.2f})")
         if np.any(err_term > 0):
             ax1.plot(lags, err_term, ":", color="C2", lw=1.5,
                      label="error term 2c(1 - β^l)")
