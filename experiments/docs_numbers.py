@@ -390,9 +390,11 @@ class MocapNumbers:
                 "helps_under": sum(s.helps_under for s in under)}
 
     def _law(self, field: str, source: str, condition: str | None = None) -> float | int:
-        attrs = {"truth": "predicted_truth", "stream": "predicted_stream"}
+        attrs = {"truth": "predicted_truth", "stream": "predicted_stream",
+                 "truth_variogram": "predicted_truth_variogram",
+                 "stream_variogram": "predicted_stream_variogram"}
         if source not in attrs:
-            raise ExpressionError(f"expected truth or stream, got {source!r}")
+            raise ExpressionError(f"expected one of {', '.join(attrs)}, got {source!r}")
         return getattr(agreement(self.comps, attrs[source], condition), field)
 
     def _shape_factor(self, which: str) -> float:

@@ -1313,6 +1313,7 @@ def diagnose(
     n_boot: int = 200,
     block: int | None = None,
     rng: Any = 0,
+    exponent: float | None = None,
 ) -> Diagnosis:
     r"""Read speed, noise and memory from a state stream, and predict SSR's effect on it.
 
@@ -1345,6 +1346,10 @@ def diagnose(
         correlations the variogram measures.
     rng : numpy.random.Generator, int or None, optional
         Source of the bootstrap's randomness (default 0: reproducible).
+    exponent : float, optional
+        Fix the exponent ``alpha`` of the truth's variogram ``a l^alpha``
+        (in ``(0, 2]``); 2 is the geodesic model of Proposition T8. Default:
+        fitted in ``[0.25, 2]`` (Proposition T17).
 
     Returns
     -------
@@ -1397,9 +1402,12 @@ def diagnose(
     n_boot = check_int(n_boot, "n_boot", 0)
     block = None if block is None else check_int(block, "block", 1)
     g = as_generator(rng)
+    if exponent is not None:
+        exponent = PowerVariogram(1.0, exponent).exponent
     s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
     return diagnose_distances(_sq_distances(X, max_lag, metric), metric=metric,
-                              coordinates=s, n_boot=n_boot, block=block, rng=g)
+                              coordinates=s, n_boot=n_boot, block=block, rng=g,
+                              exponent=exponent)
 
 
 def _check_lags(max_lag: int, T: int) -> None:
@@ -1475,6 +1483,7 @@ def diagnose_distances(
     n_boot: int = 200,
     block: int | None = None,
     rng: Any = 0,
+    exponent: float | None = None,
 ) -> Diagnosis:
     r""":func:`diagnose` from the stream's lagged squared distances, computed elsewhere.
 
@@ -1495,7 +1504,7 @@ def diagnose_distances(
     coordinates : int, optional
         ``s = r (n - r)`` for a stream of bases of G(n, r), which gives
         ``sigma``; None for other states.
-    n_boot, block, rng
+    n_boot, block, rng, exponent
         As in :func:`diagnose`.
 
     Returns
@@ -1535,11 +1544,13 @@ def diagnose_distances(
         coordinates = check_int(coordinates, "coordinates", 1)
     n_boot = check_int(n_boot, "n_boot", 0)
     g = as_generator(rng)
+    if exponent is not None:
+        exponent = PowerVariogram(1.0, exponent).exponent
     T = m + max_lag
     lags = np.arange(1, max_lag + 1, dtype=np.float64)
 
     def estimate(gamma: Array) -> tuple[dict, Array]:
-        fit = _vg.fit_stream(lags, gamma)
+        fit = _vg.fit_stream(lags, gamma, exponent=exponent)
         beta, c = fit.memory, fit.error_variance
         noise = c * (1.0 + beta) / (1.0 - beta)
         est = {"speed": math.sqrt(fit.scale), "noise": noise, "memory": beta,

@@ -350,9 +350,13 @@ def test_predicted_from_truth_is_the_noise_law_without_motion() -> None:
 
 
 def test_predicted_from_stream_says_nothing_when_the_stream_cannot_tell() -> None:
-    assert math.isnan(realmotion.report.predicted_from_stream([0.01, 0.1, 0.5, 0.0],
-                                                         "ssr dot raw", 8))
-    got = realmotion.report.predicted_from_stream([0.01, 0.1, 0.5, 1.0], "fuse 0.5", 1)
+    # The layout: speed, noise, memory, identifiable, truth scale and exponent, and the
+    # post-hoc prediction (a geodesic here: scale v^2, exponent 2).
+    nan = math.nan
+    assert math.isnan(realmotion.report.predicted_from_stream(
+        [0.01, 0.1, 0.5, 0.0, 1e-4, 2.0, nan, nan], "ssr dot raw", 8))
+    got = realmotion.report.predicted_from_stream([0.01, 0.1, 0.5, 1.0, 1e-4, 2.0, nan, nan],
+                                                  "fuse 0.5", 1)
     g = theory.feedback(theory.exponential_filter(0.5), 0.5)
     assert got == pytest.approx(g.msd(0.01, 0.1) / theory.exponential_filter(0.5).msd(0.01,
                                                                                       0.1))

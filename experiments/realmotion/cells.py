@@ -24,6 +24,7 @@ docs/real_motion.md says what each regularizer acts on and what the rows mean.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -41,12 +42,15 @@ __all__ = [
     "CURVE_REG",
     "CURVE_WINDOW",
     "DIAGNOSIS_LAYOUT",
+    "POSTHOC_LAMS",
+    "POSTHOC_WINDOWS",
     "REGULARIZERS",
     "SCHEMA",
     "MocapCell",
     "MocapConfig",
     "best_lams",
     "compare_cells",
+    "posthoc_projection",
     "quick_config",
     "run_cell",
     "shape_errors",
@@ -95,6 +99,10 @@ SCHEMA = store.Schema(COLUMNS, frozenset(COLUMNS) - {"cell_id", "phase", "sequen
 #: the better feed of the drift sweep).
 CURVE_REG, CURVE_WINDOW = "ssr dot raw", 8
 
+
+#: The arrays of a model-alone run's diagnosis, and of SSR post hoc on its stream.
+DIAGNOSIS_ARRAYS = ("diagnosis", "diagnosis_geodesic", "stream_variogram", "truth_variogram")
+POSTHOC_ARRAYS = ("posthoc", "posthoc_at_prediction")
 
 #: The fewest frames after the burn-in that a run averages over (and diagnoses: the
 #: variogram needs 4 lags and twice as many states, theory.diagnose).
@@ -208,10 +216,13 @@ def tune_cells(cfg: MocapConfig, paths: Sequence[str]) -> list[MocapCell]:
             for seed in _seeds(cfg, cond):
                 # Every model-alone run keeps its stream's diagnosis (the predictions
                 # need it per seed); the curves of seed 0 alone are drawn.
-                keep = ("deviations", "diagnosis") if seed == 0 else ("diagnosis",)
+                keep = ("deviations", *DIAGNOSIS_ARRAYS) if seed == 0 else DIAGNOSIS_ARRAYS
                 for lam in cfg.lams:
+                    # SSR post hoc on the stream (the diagnostic's measurement): seed 0 at
+                    # the memories of POSTHOC_LAMS (run time: docs/real_motion.md, 7.3).
+                    extra = POSTHOC_ARRAYS if seed == 0 and lam in POSTHOC_LAMS else ()
                     cells.append(MocapCell("tune", name, path, cond, lam, "none", 1, seed,
-                                           cfg.burn, cfg.frames, keep=keep))
+                                           cfg.burn, cfg.frames, keep=keep + extra))
                     if CURVE_REG in cfg.regularizers and CURVE_WINDOW in cfg.windows:
                         cells.append(MocapCell("tune", name, path, cond, lam, CURVE_REG,
                                                CURVE_WINDOW, seed, cfg.burn, cfg.frames))
@@ -341,16 +352,104 @@ def run_cell(cell: MocapCell, frames: mocap.Frames | None = None
     if "deviations" in cell.keep:
         arrays["deviations"] = dev
     if "diagnosis" in cell.keep:
-        arrays["diagnosis"] = _diagnosis(res.readouts[tail])
+        stream = res.readouts[tail]
+        d, geo = theory.diagnose(stream, n_boot=0), theory.diagnose(stream, n_boot=0,
+                                                                       exponent=2.0)
+        arrays["diagnosis"] = diagnosis_array(d, DIAGNOSIS_LAYOUT)
+        arrays["diagnosis_geodesic"] = diagnosis_array(geo, DIAGNOSIS_LAYOUT)
+        arrays["stream_variogram"] = d.variogram
+        truth = fr.truth[tail]
+        lags = np.arange(1, min(TRUTH_LAGS, truth.shape[0] // 2) + 1)
+        arrays["truth_variogram"] = np.array(
+            [np.mean(manifold.dist_proj(truth[lag:], truth[:-lag]) ** 2) for lag in lags])
+        if "posthoc" in cell.keep:
+            arrays.update(_posthoc(res.readouts, fr.truth, tail, (d, geo)))
     return row, arrays
 
 
 #: The values of a tune cell's ``diagnosis`` array, in order (names of
 #: :data:`studykit.diagnosis.DIAGNOSIS_FIELDS`): the stream's speed, noise (sigma^2 s per
-#: frame) and memory as :func:`grassmann_ssr.theory.diagnose` reads them, and whether it
-#: could tell.
-DIAGNOSIS_LAYOUT = ("speed", "noise", "memory", "identifiable")
+#: frame) and memory as :func:`grassmann_ssr.theory.diagnose` reads them, whether it
+#: could tell, the truth's variogram (scale, exponent) and the predicted best post-hoc raw
+#: window and ratio. ``diagnosis`` holds the truth-variogram model (T17),
+#: ``diagnosis_geodesic`` the constant-speed one (exponent 2, T8).
+DIAGNOSIS_LAYOUT = ("speed", "noise", "memory", "identifiable", "truth_scale", "truth_exponent",
+                    "best_window_raw", "ratio_raw")
 
 
-def _diagnosis(stream: np.ndarray) -> np.ndarray:
-    return diagnosis_array(theory.diagnose(stream, n_boot=0), DIAGNOSIS_LAYOUT)
+#: The memories at which SSR is applied post hoc to the model's stream (seed 0): the
+#: three of the issue that asked for the measurement (issue 20), within the default grid.
+POSTHOC_LAMS = (0.3, 0.5, 0.7)
+#: The post-hoc windows (k = 1, no SSR, is the reference); the measured best window is
+#: refined between grid points (studykit.stats.refined_minimum).
+POSTHOC_WINDOWS = (2, 3, 4, 6, 8, 12, 16, 24, 32)
+#: The lags of the truth's own variogram a tune cell keeps (RM13 under the new model).
+TRUTH_LAGS = 32
+
+
+def _orth_columns(A: np.ndarray) -> np.ndarray:
+    """Orthonormal bases of a stack of (n, r) matrices (Householder QR per matrix)."""
+    return np.linalg.qr(A)[0]
+
+
+def _top_subspace(C: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The top-r eigenspaces of a stack of symmetric C, by subspace iteration from ``start``.
+
+    Converged when the span moves by less than 1e-9 (sine of the largest angle,
+    bounded by the Frobenius norm) over one step of ``C^2``: far below what a mean squared
+    deviation of 1e-4 or more can show. ``start`` is the previous window's answer.
+    """
+    V = start
+    for _ in range(500):
+        W = _orth_columns(C @ (C @ V))
+        R = W - V @ (np.swapaxes(V, 1, 2) @ W)
+        V = W
+        if np.max(np.linalg.norm(R, axis=(1, 2))) < 1e-9:
+            return V
+    raise RuntimeError("posthoc_projection: subspace iteration did not converge")
+
+
+def posthoc_projection(X: np.ndarray, windows: Sequence[int]) -> dict[int, np.ndarray]:
+    """Raw-feed SSR (projection affinity, projector mean) on a basis stream, every window.
+
+    The same outputs as ``selfexpr.SSR(window=k, affinity="projection",
+    combine="projector", feed="raw")`` stepped over ``X`` (tests compare them), all
+    frames at once: the weight of state ``t - j`` in frame ``t``'s window is
+    ``||X_t^T X_(t-j)||_F^2`` over its row sum, and the projector mean is the top-r
+    eigenspace of ``sum_j w_j X_(t-j) X_(t-j)^T``, whose row normalisation does not move
+    it: the sums grow window by window.
+    """
+    r = X.shape[2]
+    P = X @ np.swapaxes(X, 1, 2)
+    C = r * P
+    out, V = {}, X
+    for k in range(1, max(windows) + 1):
+        if k > 1:
+            j = k - 1
+            phi = np.sum((np.swapaxes(X[j:], 1, 2) @ X[:-j]) ** 2, axis=(1, 2))
+            C[j:] += phi[:, None, None] * P[:-j]
+        if k in windows:
+            out[k] = V = _top_subspace(C, V)
+    return out
+
+
+def _posthoc(readouts: np.ndarray, truth: np.ndarray, tail: slice,
+             diagnoses: Sequence[theory.Diagnosis]) -> dict[str, np.ndarray]:
+    """SSR post hoc on the read-outs: the MSD ratio to the stream's at each window, and at
+    each diagnosis's predicted best raw window (NaN where it predicts none)."""
+    predicted = [d.best_window["raw"] for d in diagnoses]
+    extra = {int(k) for k in predicted if np.isfinite(k) and 1 < k <= 64}
+    outs = posthoc_projection(readouts, sorted(set(POSTHOC_WINDOWS) | extra))
+    base = float(np.mean(manifold.dist_proj(readouts[tail], truth[tail]) ** 2))
+
+    def ratio(k: int) -> float:
+        if k == 1:
+            return 1.0
+        d = manifold.dist_proj(outs[k][tail], truth[tail])
+        return float(np.mean(d * d)) / base
+
+    def at(k: float) -> float:  # beyond 64 (or none): not measured
+        return ratio(int(k)) if math.isfinite(k) and (k == 1 or int(k) in outs) else math.nan
+
+    return {"posthoc": np.array([ratio(k) for k in POSTHOC_WINDOWS]),
+            "posthoc_at_prediction": np.array([at(k) for k in predicted])}

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from grassmann_ssr import selfexpr, theory
+from grassmann_ssr.variogram import PowerVariogram
 from realmotion.cells import (
     CONDITIONS,
     CURVE_REG,
@@ -33,6 +34,14 @@ from realmotion.cells import (
     MocapConfig,
     best_lams,
     under_smoothed,
+)
+from realmotion.diagnostic import (
+    fed_back_rows,
+    fit_truth,
+    posthoc_records,
+    predicted_vs_measured,
+    section,
+    variogram_figure,
 )
 from studykit import figstyle, store
 from studykit.diagnosis import diagnosis_values
@@ -55,9 +64,10 @@ def _regularizer_filter(reg: str, window: int) -> theory.Filter:
     return theory.ssr_filter(window, built.feed)
 
 
-def _law_ratio(reg: str, window: int, memory: float, speed: float, noise: float) -> float:
+def _law_ratio(reg: str, window: int, memory: float, speed, noise: float) -> float:
     """The feedback law's MSD ratio: the regularizer inside the loop of a model of that
-    memory, over the model alone (docs/theory.md T4, T5)."""
+    memory, over the model alone (docs/theory.md T4, T5; ``speed`` a speed or a truth
+    variogram, T15)."""
     return theory.msd_ratio(theory.feedback(_regularizer_filter(reg, window), memory),
                             theory.exponential_filter(memory), speed, noise)
 
@@ -65,18 +75,22 @@ def _law_ratio(reg: str, window: int, memory: float, speed: float, noise: float)
 def predicted_from_stream(diag: Sequence[float], reg: str, window: int) -> float:
     """The law's MSD ratio from the diagnosis of the model's own read-out stream.
 
-    ``diag`` is the ``diagnosis`` array of the model alone at the same memory
-    (:data:`realmotion.cells.DIAGNOSIS_LAYOUT`): the speed, noise and memory
-    ``theory.diagnose`` reads from the stream, with no ground truth. NaN
-    where the diagnostic could not tell.
+    ``diag`` is a ``diagnosis`` array of the model alone at the same memory
+    (:data:`realmotion.cells.DIAGNOSIS_LAYOUT`): the truth's variogram, noise and
+    memory ``theory.diagnose`` reads from the stream, with no ground truth
+    (``diagnosis``: the truth-variogram model, T17; ``diagnosis_geodesic``: the
+    constant-speed one, T8, whose variogram is ``v^2 l^2``). NaN where the
+    diagnostic could not tell.
     """
     d = diagnosis_values(np.asarray(diag), DIAGNOSIS_LAYOUT)
     if not d["identifiable"]:
         return math.nan
-    return _law_ratio(reg, window, d["memory"], d["speed"], d["noise"])
+    truth = PowerVariogram(d["truth_scale"], d["truth_exponent"])
+    return _law_ratio(reg, window, d["memory"], truth, d["noise"])
 
 
-def predicted_from_truth(base: Mapping[str, float], reg: str, window: int) -> float:
+def predicted_from_truth(base: Mapping[str, float], reg: str, window: int,
+                         truth: PowerVariogram | None = None) -> float:
     """The law's MSD ratio for a model of known memory ``lam``, calibrated on the truth.
 
     ``base`` is the model alone's row at that ``lam``: the speed ``v`` is the
@@ -84,9 +98,13 @@ def predicted_from_truth(base: Mapping[str, float], reg: str, window: int) -> fl
     forgetting factor is an exponential memory of the second moment, hence,
     to first order, of its eigenspace), and the noise ``sigma^2 s`` is what
     makes the exponential filter's MSD equal the measured one,
-    ``(msd - v^2 L_h^2) / N_h`` (0 where the lag alone accounts for it).
+    ``(msd - v^2 L_h^2) / N_h`` (0 where the lag alone accounts for it). With
+    ``truth`` (the power law of the truth's own variogram,
+    :func:`realmotion.diagnostic.fit_truth`) the lag costs are its (docs/theory.md,
+    T15): RM13 under the truth-variogram model.
     """
-    lam, v, msd = base["lam"], base["truth_speed"], base["msd"]
+    lam, msd = base["lam"], base["msd"]
+    v = base["truth_speed"] if truth is None else truth
     noise = theory.noise_from_msd(msd, v, theory.exponential_filter(lam))
     return _law_ratio(reg, window, lam, v, noise)
 
@@ -105,8 +123,10 @@ class Comparison:
     to_tuned: Ratio  # ... over the model alone at its best lam
     shape_ratio: Ratio  # the 3D error over the model alone's at the same lam
     measured_msd: float  # the measured MSD ratio at the same lam (geometric mean)
-    predicted_truth: float  # the feedback law's MSD ratio, calibrated on the truth
-    predicted_stream: float  # ... from the diagnosis of the model's stream (NaN: none)
+    predicted_truth: float  # the feedback law's MSD ratio, calibrated on the truth's speed
+    predicted_stream: float  # ... from the constant-speed diagnosis of the stream (NaN: none)
+    predicted_truth_variogram: float = math.nan  # ... on the truth's variogram (T15)
+    predicted_stream_variogram: float = math.nan  # ... the truth-variogram diagnosis (T17)
 
 
 def _index(rows: Sequence[dict]) -> dict[tuple, dict]:
@@ -154,6 +174,10 @@ def comparisons(rows: Sequence[dict], arrays: Mapping[str, Mapping[str, np.ndarr
             _pair(cells, same, "dev_mean"), _pair(cells, tuned, "dev_mean"),
             _pair(cells, same, "shape_err"), _pair(cells, same, "msd").value,
             _geomean([predicted_from_truth(b, reg, k) for b in bases]),
+            _geomean([predicted_from_stream(arrays[b["cell_id"]]["diagnosis_geodesic"], reg, k)
+                      for b in bases]),
+            _geomean([predicted_from_truth(b, reg, k, fit_truth(
+                arrays[b["cell_id"]]["truth_variogram"])) for b in bases]),
             _geomean([predicted_from_stream(arrays[b["cell_id"]]["diagnosis"], reg, k)
                       for b in bases])))
     return out
@@ -257,9 +281,13 @@ def verdict_lines(comps: Sequence[Comparison]) -> list[str]:
     return lines
 
 
-#: The two predictions of a row: (Comparison attribute, how the summary names it).
+#: The predictions of a row: (Comparison attribute, how the summary names it). The first
+#: two model the truth as moving at constant speed (T2, T8), the last two by its variogram
+#: (T15, T17).
 PREDICTIONS = (("predicted_truth", "calibrated on the truth"),
-               ("predicted_stream", "from the stream alone"))
+               ("predicted_stream", "from the stream alone"),
+               ("predicted_truth_variogram", "calibrated on the truth's variogram"),
+               ("predicted_stream_variogram", "from the stream alone, truth variogram"))
 
 
 @dataclass(frozen=True)
@@ -340,6 +368,7 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
                       for a in [agreement(comps, attr, cond)]
                       for x in (str(a.rows), str(a.sign_right), _f(a.factor, ".2f"))]]
              for cond in cfg.conditions]), "",
+        *_diagnostic_section(rows, arrays, comps, cfg),
         "## The model alone: mean deviation against lam", "",
         md_table(["sequence", "condition", *[f"lam {x:g}" for x in cfg.lams], "best lam",
              "under-smoothed lam"],
@@ -360,11 +389,54 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
     return store.write_summary(out, parts, made)
 
 
+def _base_ids(rows: Sequence[dict]) -> dict[tuple, list[str]]:
+    ids: dict[tuple, list[str]] = defaultdict(list)
+    for r in rows:
+        if r["phase"] == "tune" and r["regularizer"] == "none":
+            ids[(r["sequence"], r["condition"], r["lam"])].append(r["cell_id"])
+    return ids
+
+
+def _diagnostic_section(rows, arrays, comps, cfg: MocapConfig) -> list[str]:
+    """The diagnostic against measurement (issue 20), and RM13 under both truth models."""
+    recs = posthoc_records(rows, arrays)
+    fed = fed_back_rows(comps, arrays, _base_ids(rows))
+    law = ["RM13, the feedback law calibrated on the truth, over every compared row: median "
+           "factor max(predicted / measured, measured / predicted), with the truth's speed "
+           "(constant speed) and with the power law of its own variogram (truth variogram):",
+           "", md_table(["condition", "rows", "factor, truth's speed",
+                         "factor, truth's variogram", "sign right, speed",
+                         "sign right, variogram"],
+                        [[cond, str(a.rows), _f(a.factor, ".2f"), _f(b.factor, ".2f"),
+                          str(a.sign_right), str(b.sign_right)]
+                         for cond in cfg.conditions
+                         for a, b in [(agreement(comps, "predicted_truth", cond),
+                                       agreement(comps, "predicted_truth_variogram", cond))]])]
+    return [*section(recs, fed, law)]
+
+
+def _posthoc_picks(rows: Sequence[dict], arrays) -> list[tuple[str, str, float]]:
+    """The streams the variogram figure shows: each sequence at 3 % noise, lam 0.5 (else
+    the first post-hoc stream of the sequence)."""
+    picks = []
+    for seq in dict.fromkeys(r["sequence"] for r in rows):
+        mine = [(r["sequence"], r["condition"], r["lam"]) for r in rows
+                if r["sequence"] == seq and "posthoc" in arrays.get(r["cell_id"], {})]
+        want = (seq, "noise 3%", 0.5)
+        if mine:
+            picks.append(want if want in mine else mine[0])
+    return picks
+
+
 def _figures(rows: Sequence[dict], arrays, best, cfg: MocapConfig, figdir: Path) -> list[str]:
     figdir.mkdir(exist_ok=True)
     made = []
     for name, draw in (("deviation_over_time.png", lambda: _over_time(rows, arrays, best, cfg)),
-                       ("ratio_vs_lam.png", lambda: _ratio_vs_lam(rows, best, cfg))):
+                       ("ratio_vs_lam.png", lambda: _ratio_vs_lam(rows, best, cfg)),
+                       ("stream_variogram.png",
+                        lambda: variogram_figure(rows, arrays, _posthoc_picks(rows, arrays))),
+                       ("diagnostic_vs_measured.png",
+                        lambda: predicted_vs_measured(posthoc_records(rows, arrays)))):
         fig = draw()
         if fig is not None:
             figstyle.save(fig, figdir / name)

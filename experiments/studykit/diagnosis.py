@@ -44,6 +44,8 @@ DIAGNOSIS_FIELDS: dict[str, Callable[[theory.Diagnosis, int | None], float]] = {
     "memory": lambda d, _: d.memory,
     "memory_lo": lambda d, _: d.intervals["memory"][0],
     "memory_hi": lambda d, _: d.intervals["memory"][1],
+    "truth_scale": lambda d, _: d.truth_scale,
+    "truth_exponent": lambda d, _: d.truth_exponent,
     "best_window_raw": lambda d, _: d.best_window["raw"],
     "best_window_corrected": lambda d, _: d.best_window["corrected"],
     "ratio_raw": lambda d, _: d.ratio["raw"],
@@ -66,8 +68,9 @@ def check_layout(layout: Sequence[str]) -> tuple[str, ...]:
     Traceback (most recent call last):
     ...
     ValueError: layout: expected one of 'speed', 'speed_lo', 'speed_hi', 'noise', \
-'sigma', 'sigma_lo', 'sigma_hi', 'memory', 'memory_lo', 'memory_hi', 'best_window_raw', \
-'best_window_corrected', 'ratio_raw', 'ratio_corrected', 'identifiable', got 'noisy'
+'sigma', 'sigma_lo', 'sigma_hi', 'memory', 'memory_lo', 'memory_hi', 'truth_scale', \
+'truth_exponent', 'best_window_raw', 'best_window_corrected', 'ratio_raw', 'ratio_corrected', \
+'identifiable', got 'noisy'
     """
     for name in layout:
         if name not in DIAGNOSIS_FIELDS:
