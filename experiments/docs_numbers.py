@@ -75,9 +75,15 @@ expressions that start with ``mocap:`` (arguments are plain values, in order):
     A count of the verdicts: ``settings``, ``beats_tuned``, ``under_settings``,
     ``helps_under``.
 ``mocap:law_rows(source[,condition])``, ``mocap:law_sign(...)``, ``mocap:law_factor(...)``
-    The feedback law's prediction (``source``: ``truth`` or ``stream``)
-    against the measurement: the rows predicted, those on the right side of
-    1, the median factor off (over one condition's rows, or all).
+    The feedback law's prediction (``source``: ``truth`` or ``stream``, the
+    constant-speed model; ``truth_variogram`` or ``stream_variogram``, the
+    truth-variogram one) against the measurement: the rows predicted, those on
+    the right side of 1, the median factor off (over one condition's rows, or all).
+``mocap:diag(where,model,field)``
+    The stream diagnostic against measurement (``realmotion.diagnostic``): ``where``
+    posthoc or fedback, ``model`` variogram or speed, ``field`` a count of
+    ``realmotion.diagnostic.Goal`` (posthoc) or settings, identifiable,
+    ratio_right, help_right (fedback)
 ``mocap:shape_factor(median)``, ``mocap:shape_factor(max)``
     How far a row's 3D-error ratio is from its deviation ratio (the larger of
     their two quotients), over the compared rows.
@@ -419,6 +425,33 @@ class MocapNumbers:
     def _best(self, seq: str, cond: str) -> float:
         return best_lams(self.rows)[(seq, cond)]
 
+    @cached_property
+    def diag(self) -> tuple[list, list]:
+        """The diagnostic against measurement: post-hoc records, fed-back rows."""
+        from realmotion.diagnostic import fed_back_rows, posthoc_records
+        from realmotion.report import base_ids
+
+        arrays = store.read_arrays(self.folder)
+        return (posthoc_records(self.rows, arrays),
+                fed_back_rows(self.comps, arrays, base_ids(self.rows)))
+
+    def _diag(self, where: str, model: str, field: str) -> int:
+        """A count of the diagnostic-against-measurement goals (issue 20)."""
+        from realmotion.diagnostic import fed_goal, goals
+
+        models = {"variogram": "diagnosis", "speed": "diagnosis_geodesic"}
+        if model not in models:
+            raise ExpressionError(f"expected variogram or speed, got {model!r}")
+        recs, fed = self.diag
+        if where == "posthoc":
+            return getattr(goals(recs, models[model]), field)
+        if where == "fedback":
+            names = ("settings", "identifiable", "ratio_right", "help_right")
+            if field not in names:
+                raise ExpressionError(f"expected one of {', '.join(names)}, got {field!r}")
+            return fed_goal(fed, models[model])[names.index(field)]
+        raise ExpressionError(f"expected posthoc or fedback, got {where!r}")
+
     def value(self, expr: str) -> str:
         """The text of one ``mocap:`` expression (without the prefix)."""
         name, args, spec = _parse(expr)
@@ -442,6 +475,7 @@ class MocapNumbers:
             "msd": lambda: self._comparison(args).measured_msd,
             "predicted_truth": lambda: self._comparison(args).predicted_truth,
             "predicted_stream": lambda: self._comparison(args).predicted_stream,
+            "diag": lambda: self._diag(*args),
         }
         if name not in number:
             raise ExpressionError(f"unknown name mocap:{name}; expected one of "

@@ -563,3 +563,56 @@ def test_help_prints_every_flag(capsys) -> None:
     assert exc.value.code == 0
     text = capsys.readouterr().out
     assert "noise 1%" in text and "--conditions" in text and "--report-only" in text
+
+
+# ------------------------------------------- the stream diagnostic against measurement (issue 20)
+def test_posthoc_projection_is_the_streaming_grassmann_ssr() -> None:
+    # Every frame at once, against selfexpr.SSR stepped frame by frame (the operator the
+    # compare phase runs), on a noisy basis stream the size of the study's (41 x 3).
+    from grassmann_ssr import manifold, selfexpr
+
+    rng = np.random.default_rng(3)
+    U0 = manifold.random_point(41, 3, rng=rng)
+    X = np.stack([manifold.exp(U0, manifold.random_tangent(U0, rng=rng, scale=0.08))
+                  for _ in range(60)])
+    got = realmotion.cells.posthoc_projection(X, [1, 2, 5, 9])
+    for k in (1, 2, 5, 9):
+        reg = selfexpr.SSR(window=k, affinity="projection", combine="projector", feed="raw")
+        want = np.stack([reg.step(x) for x in X])
+        assert np.max(manifold.dist_proj(got[k], want)) < 1e-8, k
+
+
+def test_fit_truth_recovers_a_power_law_and_rm13_with_a_geodesic_is_the_speed_law() -> None:
+    from grassmann_ssr.variogram import PowerVariogram
+    from realmotion.diagnostic import fit_truth
+
+    lags = np.arange(1, 33)
+    fit = fit_truth(3e-5 * lags**1.3)
+    assert fit.exponent == pytest.approx(1.3, rel=1e-12)
+    assert fit.scale == pytest.approx(3e-5, rel=1e-12)
+    base = {"lam": 0.6, "truth_speed": 0.01, "msd": 4e-3}
+    for reg, k in (("ssr grassmann raw", 8), ("ssr dot corrected", 4)):
+        old = realmotion.report.predicted_from_truth(base, reg, k)
+        new = realmotion.report.predicted_from_truth(base, reg, k, PowerVariogram.geodesic(0.01))
+        assert new == pytest.approx(old, rel=1e-12)
+    walk = realmotion.report.predicted_from_truth(base, "ssr grassmann raw", 8,
+                                                  PowerVariogram(1e-4, 1.0))
+    assert abs(walk / old - 1) > 0.05  # a random walk's lag costs differ
+
+
+def test_the_diagnostic_goals_count_what_they_say() -> None:
+    from realmotion.diagnostic import PostHoc, goals
+
+    def rec(ident, kp, km, rp, rm, best, edge=False, model="diagnosis"):
+        return PostHoc("s", "c", 0.5, model, ident, 1.5, kp, km, edge, rp, rm, best)
+
+    recs = [rec(True, 10, 9, 0.3, 0.28, 0.27),          # window and ratio right, helps
+            rec(True, 20, 10, 0.3, 0.5, 0.45),          # both off
+            rec(True, 1, 1, 1.0, 1.0, 0.99),            # flat: not judged on k; ratio right
+            rec(True, 30, 32, 0.2, 0.21, 0.2, edge=True),  # edge: k not judged
+            rec(False, math.nan, 5, math.nan, math.nan, 0.5),
+            rec(True, 10, 10, 0.3, 0.3, 0.3, model="diagnosis_geodesic")]
+    g = goals(recs, "diagnosis")
+    assert (g.streams, g.identifiable, g.k_judged, g.k_right) == (5, 4, 2, 1)
+    assert (g.ratio_judged, g.ratio_right, g.help_right) == (4, 3, 4)
+    assert "1 of 2 (50%)" in g.line()

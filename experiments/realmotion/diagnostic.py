@@ -35,8 +35,8 @@ from studykit.diagnosis import diagnosis_values
 from studykit.stats import refined_minimum
 from studykit.store import md_table
 
-__all__ = ["MODELS", "Goal", "PostHoc", "fed_back_rows", "fit_truth", "goals",
-           "posthoc_records", "section"]
+__all__ = ["MODELS", "Goal", "PostHoc", "fed_back_rows", "fed_goal", "fit_truth", "goals",
+           "posthoc_records", "predicted_vs_measured", "section", "variogram_figure"]
 
 #: The two models, by the arrays that hold their diagnoses and how the tables name them.
 MODELS = (("diagnosis", "truth variogram (T17)"), ("diagnosis_geodesic", "constant speed (T8)"))
@@ -180,7 +180,8 @@ def fed_back_rows(comps: Sequence, arrays: Mapping[str, Mapping[str, np.ndarray]
     return out
 
 
-def _fed_goal(rows: Sequence[dict], model: str) -> tuple[int, int, int, int]:
+def fed_goal(rows: Sequence[dict], model: str) -> tuple[int, int, int, int]:
+    """Fed back, for ``model``: settings, identifiable, ratio within 15 %, help right."""
     mine = [r for r in rows if r["model"] == model]
     ident = [r for r in mine if r["identifiable"] and math.isfinite(r["measured"])]
     ratio_ok = sum(abs(r["predicted"] / r["measured"] - 1) <= RATIO_TOL for r in ident)
@@ -209,7 +210,7 @@ def section(recs: Sequence[PostHoc], fed: Sequence[dict], law: Sequence[tuple[st
     for key, name in MODELS:
         parts.append(f"post hoc, {name}: {goals(recs, key).line()}")
     for key, name in MODELS:
-        n, ident, r_ok, h_ok = _fed_goal(fed, key)
+        n, ident, r_ok, h_ok = fed_goal(fed, key)
         parts.append(f"fed back, {name}: {ident} of {n} settings identifiable; ratio within "
                      f"{RATIO_TOL:.0%}: {r_ok} of {ident}; help or not right: {h_ok} of "
                      f"{ident}")

@@ -48,7 +48,7 @@ from studykit.diagnosis import diagnosis_values
 from studykit.stats import Ratio, paired_ratio
 from studykit.store import md_table
 
-__all__ = ["Agreement", "Comparison", "Setting", "agreement", "comparisons",
+__all__ = ["Agreement", "Comparison", "Setting", "agreement", "base_ids", "comparisons",
            "predicted_from_stream", "predicted_from_truth", "settings", "verdict_lines",
            "write_report"]
 
@@ -389,7 +389,8 @@ def write_report(cfg: MocapConfig, out: Path, figures: bool = True) -> Path:
     return store.write_summary(out, parts, made)
 
 
-def _base_ids(rows: Sequence[dict]) -> dict[tuple, list[str]]:
+def base_ids(rows: Sequence[dict]) -> dict[tuple, list[str]]:
+    """The model-alone tune runs' cell ids per (sequence, condition, lam)."""
     ids: dict[tuple, list[str]] = defaultdict(list)
     for r in rows:
         if r["phase"] == "tune" and r["regularizer"] == "none":
@@ -400,7 +401,7 @@ def _base_ids(rows: Sequence[dict]) -> dict[tuple, list[str]]:
 def _diagnostic_section(rows, arrays, comps, cfg: MocapConfig) -> list[str]:
     """The diagnostic against measurement (issue 20), and RM13 under both truth models."""
     recs = posthoc_records(rows, arrays)
-    fed = fed_back_rows(comps, arrays, _base_ids(rows))
+    fed = fed_back_rows(comps, arrays, base_ids(rows))
     law = ["RM13, the feedback law calibrated on the truth, over every compared row: median "
            "factor max(predicted / measured, measured / predicted), with the truth's speed "
            "(constant speed) and with the power law of its own variogram (truth variogram):",

@@ -2,8 +2,8 @@
 
 One vocabulary, :data:`DIAGNOSIS_FIELDS`, names every value of a diagnosis a
 study can store; a study picks its *layout*, the names it stores and their
-order (the drift sweep's diagnostic cells store 14 values, the real-motion
-study's tune cells 4), and :func:`diagnosis_array` and :func:`diagnosis_values`
+order (the drift sweep's diagnostic cells store 15 values, the real-motion
+study's tune cells 8), and :func:`diagnosis_array` and :func:`diagnosis_values`
 turn one into the other.
 """
 

@@ -264,6 +264,7 @@ def diagnostic_data(tab: Table, arrays: Arrays) -> list[dict]:
                     "loop": r["loop"], "ratio_sv": r["level"] / r["speed"], "seed": r["seed"],
                     "feed": feed, "identifiable": bool(d["identifiable"]),
                     "speed": d["speed"], "sigma": d["sigma"], "memory": d["memory"],
+                    "exponent": d["truth_exponent"],
                     "true_speed": r["speed"], "true_sigma": r["level"],
                     "k_predicted": d[f"best_window_{feed}"], "k_measured": k_meas,
                     "edge": edge, "best_measured": best,

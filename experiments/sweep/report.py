@@ -184,13 +184,14 @@ def law_tables(mem: dict, points: list, ddata: list[dict]) -> list[str]:
     if ddata:
         parts += ["## The stream diagnostic against SSR post hoc (claim 8)", "",
                   md_table(["loop", "sigma / v", "seed", "feed", "identifiable",
-                             "v (true)", "sigma (true)", "beta", "k* predicted",
+                             "v (true)", "sigma (true)", "beta", "alpha", "k* predicted",
                              "k* measured", "ratio predicted", "ratio measured"],
                             [[d["loop"], f"{d['ratio_sv']:g}", str(int(d["seed"])), d["feed"],
                               "yes" if d["identifiable"] else "no",
                               f"{d['speed']:.3g} ({d['true_speed']:.3g})",
                               f"{d['sigma']:.3g} ({d['true_sigma']:.3g})",
-                              f"{d['memory']:.3f}", _f(d["k_predicted"], 3),
+                              f"{d['memory']:.3f}", f"{d['exponent']:.2f}",
+                              _f(d["k_predicted"], 3),
                               _f(d["k_measured"], 3) + (" (edge)" if d["edge"] else ""),
                               _f(d["ratio_predicted"], 3), _f(d["ratio_measured"], 3)]
                              for d in ddata]), ""]

@@ -54,7 +54,7 @@ DIAGNOSIS_LAYOUT = (
     "speed", "speed_lo", "speed_hi", "sigma", "sigma_lo", "sigma_hi",
     "memory", "memory_lo", "memory_hi",
     "best_window_raw", "best_window_corrected", "ratio_raw", "ratio_corrected",
-    "identifiable",
+    "identifiable", "truth_exponent",
 )
 #: The windows of SSR applied post hoc to a diagnosed stream (the diagnostic study).
 POSTHOC_WINDOWS = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
