@@ -397,16 +397,23 @@ def _top_subspace(C: np.ndarray, start: np.ndarray) -> np.ndarray:
 
     Converged when the span moves by less than 1e-9 (sine of the largest angle,
     bounded by the Frobenius norm) over one step of ``C^2``: far below what a mean squared
-    deviation of 1e-4 or more can show. ``start`` is the previous window's answer.
+    deviation of 1e-4 or more can show. ``start`` is the previous window's answer. The
+    frames still moving after 40 steps (a small eigenvalue gap) get ``numpy.linalg.eigh``.
     """
     V = start
-    for _ in range(500):
-        W = _orth_columns(C @ (C @ V))
-        R = W - V @ (np.swapaxes(V, 1, 2) @ W)
-        V = W
-        if np.max(np.linalg.norm(R, axis=(1, 2))) < 1e-9:
+    moving = np.ones(C.shape[0], dtype=bool)
+    for _ in range(40):
+        W = _orth_columns(C[moving] @ (C[moving] @ V[moving]))
+        R = W - V[moving] @ (np.swapaxes(V[moving], 1, 2) @ W)
+        V = V.copy()
+        V[moving] = W
+        still = np.linalg.norm(R, axis=(1, 2)) >= 1e-9
+        moving[np.flatnonzero(moving)[~still]] = False
+        if not moving.any():
             return V
-    raise RuntimeError("posthoc_projection: subspace iteration did not converge")
+    r = V.shape[2]
+    V[moving] = np.linalg.eigh(C[moving])[1][..., -r:]
+    return V
 
 
 def posthoc_projection(X: np.ndarray, windows: Sequence[int]) -> dict[int, np.ndarray]:
