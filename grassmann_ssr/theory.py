@@ -43,6 +43,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -1251,6 +1252,14 @@ def _raw_cascade_noise_gains(beta: float, kmax: int) -> Array:
     return (1.0 - beta) / (1.0 + beta) * pairs / (k * k)
 
 
+@functools.lru_cache(maxsize=256)
+def _corrected_taps(k: int) -> Array:
+    """The corrected feed's impulse response (the same for every stream: kept)."""
+    taps = ssr_filter(k, "corrected").taps()
+    taps.flags.writeable = False
+    return taps
+
+
 def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = True) -> dict:
     """Best post-hoc window and its ratio per feed for the fitted stream (T15 to T17).
 
@@ -1284,9 +1293,8 @@ def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = 
     # Corrected feed: a recursion; windows scanned until the lag cost alone exceeds the best.
     best_k, best = 1, base
     for k in range(2, _DIAG_MAX_WINDOW + 1):
-        f = ssr_filter(k, "corrected")
         try:
-            taps = f.taps()
+            taps = _corrected_taps(k)
         except ValueError:  # its impulse response outlasts any stream: not determined
             best_k = -1
             break
