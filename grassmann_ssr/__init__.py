@@ -13,6 +13,9 @@ alphabeta
 theory
     The lag and noise laws of SSR, its cascade and feedback with a model's
     memory, and the stream diagnostic.
+variogram
+    The truth's variogram: the lag cost of any linear filter on a truth that
+    does not move at constant speed, a memory's view of it, and its fit.
 frontier
     The lag–noise frontier of causal filters and the bounds it gives SSR: the
     retuning equivalence, the convex frontier and its bound B(q), the line
@@ -47,6 +50,7 @@ from . import (
     theory,
     toy_recurrent,
     trajectories,
+    variogram,
     verdict,
 )
 
@@ -66,5 +70,6 @@ __all__ = [
     "theory",
     "toy_recurrent",
     "trajectories",
+    "variogram",
     "verdict",
 ]
