@@ -278,6 +278,7 @@ def predicted_vs_measured(recs: Sequence[PostHoc]):
         return None
     fig, axes = figstyle.subplots(1, 2, figsize=(10.0, 4.4), squeeze=False)
     marks = {MODELS[0][0]: ("o", "C0"), MODELS[1][0]: ("s", "C3")}
+    seen: list[list[float]] = [[], []]
     for key, name in MODELS:
         mine = [p for p in recs if p.model == key and p.identifiable]
         m, col = marks[key]
@@ -287,11 +288,15 @@ def predicted_vs_measured(recs: Sequence[PostHoc]):
         rr = [p for p in mine if math.isfinite(p.ratio_measured)]
         axes[0, 1].plot([p.ratio_measured for p in rr], [p.ratio_predicted for p in rr], m,
                         ms=5, mfc="none", color=col, label=name)
-    for ax, what, tol in ((axes[0, 0], "best post-hoc window k*", K_TOL),
-                          (axes[0, 1], "MSD ratio at the predicted k", RATIO_TOL)):
-        lo, hi = ax.get_xlim()
-        lo2, hi2 = ax.get_ylim()
-        lo, hi = max(min(lo, lo2), 1e-3), max(hi, hi2)
+        seen[0] += [p.k_measured for p in kk] + [p.k_predicted for p in kk]
+        seen[1] += [p.ratio_measured for p in rr] + [p.ratio_predicted for p in rr]
+    for ax, what, tol, vals in ((axes[0, 0], "best post-hoc window k*", K_TOL, seen[0]),
+                                (axes[0, 1], "MSD ratio at the predicted k", RATIO_TOL,
+                                 seen[1])):
+        # Both axes over the data's own range (the diagonal must not set it).
+        lo, hi = (0.7 * min(vals), 1.4 * max(vals)) if vals else (0.5, 2.0)
+        ax.set_xlim(lo, hi)
+        ax.set_ylim(lo, hi)
         x = np.geomspace(lo, hi, 50)
         ax.plot(x, x, "-", color="0.4", lw=0.9, label="predicted = measured")
         ax.fill_between(x, x * (1 - tol), x * (1 + tol), color="0.85", zorder=0,
