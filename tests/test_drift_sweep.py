@@ -24,6 +24,7 @@ import sweep.schema
 from studykit import cross_machine, store
 from sweep.plan import SweepConfig, build_cells, quick_config
 from sweep.schema import SWEEP
+from sweep.vocab import DIAGNOSIS_LAYOUT
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "drift_sweep.py"
@@ -147,7 +148,7 @@ def test_arrays_hold_what_each_study_keeps_in_cell_order(quick_run: Path) -> Non
             d = arrays[store.array_key(c.cell_id, "diagnosis")]
             k = arrays[store.array_key(c.cell_id, "posthoc_windows")]
             post = arrays[store.array_key(c.cell_id, "posthoc")]
-            assert d.shape == (14,) and post.shape == (2, k.size)
+            assert d.shape == (len(DIAGNOSIS_LAYOUT),) and post.shape == (2, k.size)
             assert np.all(post > 0) and np.all(np.isfinite(post))
         if "deviations" in c.keep:
             dev = arrays[store.array_key(c.cell_id, "deviations")]
