@@ -4,7 +4,7 @@ Proposition T7 of docs/theory.md models the truth as a geodesic at constant
 speed, so a filter's lag costs ``v^2 L_g^2``. Real motion accelerates, turns and
 stops. For a truth with stationary increments the lag cost of *any* causal
 linear filter ``g`` is a linear functional of the truth's own variogram
-``gamma_u(l) = E d(U(t), U(t + l))^2`` (docs/theory.md, Proposition T15):
+``gamma_u(l) = E d(U(t), U(t + l))^2`` (docs/theory.md, Proposition T15)::
 
     E || sum_i g_i (u_(t-i) - u_t) ||^2 = sum_i g_i gamma_u(i)
                                           - (1/2) sum_(i,j) g_i g_j gamma_u(|i - j|),
