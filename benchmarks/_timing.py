@@ -24,8 +24,10 @@ def best_times(
     times the ``inner`` calls as one block (for calls near the clock's
     resolution); ``per_call=True`` times each call alone (so the cache state
     a previous case left is not averaged in). ``before``, when given, runs
-    untimed before each timed call or block (e.g. to evict the caches, so
-    that every case starts from the same cold state whatever ran before it).
+    untimed before each timed call or block: e.g. a pass over a buffer larger
+    than the last-level cache, so that every case starts cold whatever ran
+    before it (in ``bench_ssr`` the case that runs right after another one
+    reading the same state was measured up to 0.15 of a ratio faster).
     """
     best = [float("inf")] * len(fns)
     for _ in range(repeats):

@@ -1,6 +1,6 @@
 """Benchmark of the streaming SSR step, as ratios measured in one run.
 
-Run: ``python benchmarks/bench_ssr.py`` (about a minute). Prints one table:
+Run: ``python benchmarks/bench_ssr.py`` (about a minute and a half). Prints one table:
 
 1. ``SSR.step`` at CUT3R's size (state 768 x 768 float32, window 8, the
    paper's "dot" affinity, combine "linear") against the floor measured in
@@ -20,6 +20,7 @@ Run: ``python benchmarks/bench_ssr.py`` (about a minute). Prints one table:
    measured as the step's time minus the floor's on a state of the same
    number of rows but D = 4, where the passes cost next to nothing.
    Predicted ratio = (2k + 4 + extra passes) / (2k + 4) + fixed cost / floor.
+   Every timed call starts with cold caches (a pass over 64 MiB before it).
 2. The incremental step (kept Gram matrix, one new row) against recomputing
    the full k x k affinity of the window at each step (``ssr`` on the window).
 3. Peak traced memory (tracemalloc) of a stream of 10^4 steps against 10^2
@@ -96,9 +97,7 @@ class _Floor:
 
 FLOOR_PASSES = 2 * K + 4
 
-# Before each timed step, a pass over this many bytes evicts the caches (twice a
-# 32 MiB L3), so that every step and every floor starts from memory, as a step
-# does after the rest of a model's forward pass, whichever case ran before it.
+#: Bytes written before each timed step to evict the caches (twice a 32 MiB L3).
 EVICT_BYTES = 64 * 2**20
 
 # (name, granularity, SSR options, passes beyond the floor's; docs/ssr.md "Cost").
@@ -131,6 +130,9 @@ def _step_times(
             reg.step(s)
         it = iter(states * 100_000)
         fns.append(lambda reg=reg, it=it: reg.step(next(it)))
+    # Every timed call starts with cold caches, as a step does after the rest of a
+    # model's forward pass, and whatever case ran before it (without this, a case
+    # that runs right after another one reading the same state finds it in cache).
     scratch = np.zeros(EVICT_BYTES // 8)
     times = best_times(fns, repeats, before=lambda: scratch.__iadd__(1.0))
     return {"state": times[0], "token": times[1]}, times[2:]
@@ -206,7 +208,7 @@ def bench_memory(rng: np.random.Generator) -> list[tuple[str, float, float]]:
 
 def main() -> None:
     rng = np.random.default_rng(0)
-    repeats = 25
+    repeats = 60
     with one_blas_thread() as threads:
         print(f"# bench_ssr: numpy {np.__version__}, {platform.machine()}, "
               f"{platform.python_implementation()} {platform.python_version()}, "

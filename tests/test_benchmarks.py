@@ -50,3 +50,15 @@ def test_best_times_orders_a_slow_and_a_fast_call(per_call: bool) -> None:
     slow = lambda: time.sleep(2e-3)  # noqa: E731
     t_fast, t_slow = best_times([fast, slow], repeats=3, inner=2, per_call=per_call)
     assert 0 <= t_fast < 1e-3 <= 2e-3 <= t_slow < 0.5
+
+
+
+@pytest.mark.parametrize("per_call", [False, True])
+def test_best_times_runs_its_before_hook_untimed_before_each_timed_call(per_call) -> None:
+    calls: list[str] = []
+    fns = [lambda: calls.append("a"), lambda: calls.append("b")]
+    times = best_times(fns, repeats=2, inner=2, per_call=per_call,
+                       before=lambda: (calls.append("-"), time.sleep(0.05)))
+    block = "-aa-bb" if not per_call else "-a-a-b-b"
+    assert "".join(calls) == block * 2
+    assert max(times) < 0.05  # the hook's sleep is not timed
