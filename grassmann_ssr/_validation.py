@@ -335,3 +335,37 @@ def check_parameters(table: Sequence[Parameter], values: Mapping[str, Any]) -> d
         raise TypeError(f"unexpected option {unknown[0]!r} (expected one of "
                         f"{format_choices(names)})")
     return {p.name: p.check(values.get(p.name, p.default)) for p in table}
+
+
+# --------------------------------------------------------------------------- renamed keywords
+def renamed_keyword(old: str, new: str, *, removed_in: str) -> Any:
+    """Decorate a function whose keyword ``old`` is now called ``new``.
+
+    A call with ``old=`` runs as if it had said ``new=``, with a
+    DeprecationWarning that names both and the version that removes ``old``.
+    A call that gives both is a TypeError, as Python's own for a keyword given
+    twice. The decorated function's signature (``inspect.signature``) is the
+    new one.
+    """
+
+    def decorate(func: Any) -> Any:
+        @functools.wraps(func)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if old in kwargs:
+                if new in kwargs:
+                    raise TypeError(
+                        f"{func.__qualname__}() got both {old!r} and {new!r}; {old!r} is the "
+                        f"old name of {new!r}: give {new!r} only"
+                    )
+                warnings.warn(
+                    f"{func.__qualname__}(): the keyword {old!r} is now called {new!r}; "
+                    f"{old!r} is deprecated and will be removed in version {removed_in}",
+                    DeprecationWarning,
+                    stacklevel=2,
+                )
+                kwargs[new] = kwargs.pop(old)
+            return func(*args, **kwargs)
+
+        return wrapper
+
+    return decorate

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,14 +62,15 @@ from ._validation import (
     check_range,
     check_window_size,
     choice,
+    renamed_keyword,
 )
 from .manifold import check_basis, dist_proj
 from .selfexpr import FEEDS
 from .variogram import PowerVariogram, check_truth
 
 __all__ = [
-    "LOOPS",
     "METRICS",
+    "PLACEMENTS",
     "Diagnosis",
     "Filter",
     "PowerVariogram",
@@ -106,9 +108,10 @@ def _msd_terms(ks: Array, feed: str) -> tuple[Array, Array]:
     return ks * (ks - 1.0) / 2.0, 2.0 / (ks * (ks + 1.0))
 
 
+@renamed_keyword("loop", "placement", removed_in="0.3")
 def predicted_msd(
     k: ArrayLike, sigma: float, speed: float, n: int, r: int, *, feed: str = "raw",
-    memory: float = 0.0, loop: str = "cascade",
+    memory: float = 0.0, placement: str = "cascade",
 ) -> Array | float:
     r"""First-order mean squared deviation of a causal uniform window on a noisy geodesic.
 
@@ -132,7 +135,7 @@ def predicted_msd(
         The exponential memory ``beta`` in ``[0, 1)`` of the model whose
         states SSR regularizes (:func:`exponential_filter`); 0 (default): the
         open loop, SSR on the observations themselves.
-    loop : {"cascade", "feedback"}, optional
+    placement : {"cascade", "feedback"}, optional
         With ``memory > 0``: SSR on the model's output (default), or inside
         its loop (Algorithm 1, :func:`feedback`).
 
@@ -187,19 +190,20 @@ def predicted_msd(
     n, r = check_dims(n, r)
     feed = choice(feed, FEEDS, "feed")
     beta = _check_memory(memory)
-    loop = choice(loop, LOOPS, "loop")
+    placement = choice(placement, PLACEMENTS, "placement")
     if not isinstance(v, float):
         if np.any(ks != np.round(ks)):
             raise ValueError(f"k: expected integer windows with a truth variogram, got {k!r}")
         noise = _noise_total(s, n, r)
-        out = np.array([total_filter(int(kk), feed=feed, memory=beta, loop=loop).msd(v, noise)
-                        for kk in ks.reshape(-1)]).reshape(ks.shape)
+        out = np.array([
+            total_filter(int(kk), feed=feed, memory=beta, placement=placement).msd(v, noise)
+            for kk in ks.reshape(-1)]).reshape(ks.shape)
         return float(out) if out.ndim == 0 else out
     if beta > 0.0:
         if np.any(ks != np.round(ks)):
             raise ValueError(f"k: expected integer windows with memory > 0, got {k!r}")
         noise = _noise_total(s, n, r)
-        out = np.array([_msd_with_memory(int(kk), v, noise, feed, beta, loop)
+        out = np.array([_msd_with_memory(int(kk), v, noise, feed, beta, placement)
                         for kk in ks.reshape(-1)]).reshape(ks.shape)
         return float(out) if out.ndim == 0 else out
     lag, var = _msd_terms(ks, feed)
@@ -261,9 +265,10 @@ def _corrected_feed_root(v2: float, c: float) -> float:
     return 0.5 * (lo + hi)
 
 
+@renamed_keyword("loop", "placement", removed_in="0.3")
 def optimal_window(
     sigma: float, speed: float, n: int, r: int, *, feed: str = "raw", integer: bool = True,
-    memory: float = 0.0, loop: str = "cascade", max_window: int = 4096,
+    memory: float = 0.0, placement: str = "cascade", max_window: int = 4096,
 ) -> int | float:
     r"""The window that minimises :func:`predicted_msd`.
 
@@ -284,7 +289,7 @@ def optimal_window(
         ``ceil(k_c)`` (the MSD is convex in k on [1, inf)), ties to the
         smaller. False: the continuous minimiser ``k_c >= 1`` (open loop
         only: a filter of a model with memory is defined for integer k).
-    memory, loop : optional
+    memory, placement : optional
         The model's exponential memory and where SSR sits, as in
         :func:`predicted_msd`. With ``memory > 0`` the integer windows are
         scanned from 1 until the lag term alone, ``v^2 L_g(k)^2``, exceeds the
@@ -339,7 +344,7 @@ def optimal_window(
     n, r = check_dims(n, r)
     feed = choice(feed, FEEDS, "feed")
     beta = _check_memory(memory)
-    loop = choice(loop, LOOPS, "loop")
+    placement = choice(placement, PLACEMENTS, "placement")
     max_window = check_int(max_window, "max_window", 1)
     if not isinstance(v, float):
         if not integer:
@@ -347,7 +352,7 @@ def optimal_window(
                              "scanned), got False")
         if float(np.asarray(v(np.ones(1)))[0]) == 0.0:
             return math.inf  # a truth that does not move: the longer the better
-        return _scan_truth(v, _noise_total(s, n, r), feed, beta, loop, max_window)
+        return _scan_truth(v, _noise_total(s, n, r), feed, beta, placement, max_window)
     # Products, not powers: a float power raises OverflowError where a product gives inf.
     v2 = v * v
     if v2 == 0:
@@ -357,7 +362,7 @@ def optimal_window(
         if not integer:
             raise ValueError("integer: expected True with memory > 0 (the filter of a model "
                              "with memory is defined for integer windows only), got False")
-        return _scan_windows(v, _noise_total(s, n, r), feed, beta, loop, max_window)
+        return _scan_windows(v, _noise_total(s, n, r), feed, beta, placement, max_window)
     c = _noise_total(s, n, r)
     if not math.isfinite(c):
         return math.inf  # noise beyond the float range: no finite window suffices
@@ -395,26 +400,26 @@ def cascade_raw_noise_gain(k: int, memory: float) -> float:
     return (1.0 - beta) / (1.0 + beta) * pairs / (k * k)
 
 
-def _lag_and_noise_gain(k: int, feed: str, beta: float, loop: str) -> tuple[float, float]:
+def _lag_and_noise_gain(k: int, feed: str, beta: float, placement: str) -> tuple[float, float]:
     """The total filter's lag and noise gain, in closed form where one serves (T3)."""
-    if feed == "raw" and loop == "cascade":
+    if feed == "raw" and placement == "cascade":
         return beta / (1.0 - beta) + (k - 1) / 2.0, cascade_raw_noise_gain(k, beta)
-    g = total_filter(k, feed=feed, memory=beta, loop=loop)
+    g = total_filter(k, feed=feed, memory=beta, placement=placement)
     return g.lag, g.noise_gain
 
 
 def _msd_with_memory(k: int, v: float, noise: float, feed: str, beta: float,
-                     loop: str) -> float:
-    lag, n_g = _lag_and_noise_gain(k, feed, beta, loop)
+                     placement: str) -> float:
+    lag, n_g = _lag_and_noise_gain(k, feed, beta, placement)
     return v * v * lag * lag + noise * n_g
 
 
-def _scan_windows(v: float, noise: float, feed: str, beta: float, loop: str,
+def _scan_windows(v: float, noise: float, feed: str, beta: float, placement: str,
                   max_window: int) -> int | float:
     """The integer k minimising the MSD of the total filter (ties to the smaller)."""
     best_k, best = 1, exponential_filter(beta).msd(v, noise)
     for k in range(2, max_window + 1):
-        lag, n_g = _lag_and_noise_gain(k, feed, beta, loop)
+        lag, n_g = _lag_and_noise_gain(k, feed, beta, placement)
         lag_term = v * v * lag * lag
         if lag_term > best:
             return best_k  # the lag grows with k: no larger window can do better
@@ -424,7 +429,7 @@ def _scan_windows(v: float, noise: float, feed: str, beta: float, loop: str,
     return math.inf
 
 
-def _scan_truth(truth: Any, noise: float, feed: str, beta: float, loop: str,
+def _scan_truth(truth: Any, noise: float, feed: str, beta: float, placement: str,
                 max_window: int) -> int | float:
     """:func:`_scan_windows` with a truth variogram: the lag term is :func:`lag_cost`.
 
@@ -433,7 +438,7 @@ def _scan_truth(truth: Any, noise: float, feed: str, beta: float, loop: str,
     """
     best_k, best = 1, exponential_filter(beta).msd(truth, noise)
     for k in range(2, max_window + 1):
-        g = total_filter(k, feed=feed, memory=beta, loop=loop)
+        g = total_filter(k, feed=feed, memory=beta, placement=placement)
         lag_term = lag_cost(g, truth)
         if lag_term > best:
             return best_k
@@ -448,7 +453,7 @@ def _scan_truth(truth: Any, noise: float, feed: str, beta: float, loop: str,
 #: state is not fed back, as when SSR post-processes a recorded stream), or inside
 #: its loop (``"feedback"``: the corrected state is what the next update receives,
 #: the paper's Algorithm 1).
-LOOPS = ("cascade", "feedback")
+PLACEMENTS = ("cascade", "feedback")
 
 # A filter whose impulse response has not decayed below this fraction of its
 # largest value after `_MAX_TAPS` taps is treated as too long for a finite stream.
@@ -692,12 +697,13 @@ def feedback(ssr: Filter, memory: float) -> Filter:
     return Filter((1.0 - beta) * ssr.b, a)
 
 
+@renamed_keyword("loop", "placement", removed_in="0.3")
 def total_filter(k: int, *, feed: str = "raw", memory: float = 0.0,
-                 loop: str = "cascade") -> Filter:
+                 placement: str = "cascade") -> Filter:
     """From the observations to SSR's output, for a model of the given memory.
 
     ``memory = 0`` is the open loop (the observations go straight into SSR);
-    otherwise ``loop`` says whether SSR filters the model's output
+    otherwise ``placement`` says whether SSR filters the model's output
     (:func:`exponential_filter` then :func:`ssr_filter`) or sits inside its loop
     (:func:`feedback`). ``k = 1`` is the model alone.
 
@@ -705,15 +711,15 @@ def total_filter(k: int, *, feed: str = "raw", memory: float = 0.0,
     --------
     >>> total_filter(8, memory=0.0).lag                  # the open loop: (k - 1) / 2
     3.5
-    >>> round(total_filter(8, memory=0.5, loop="cascade").lag, 12)   # lags add
+    >>> round(total_filter(8, memory=0.5, placement="cascade").lag, 12)   # lags add
     4.5
     """
     beta = _check_memory(memory)
-    loop = choice(loop, LOOPS, "loop")
+    placement = choice(placement, PLACEMENTS, "placement")
     f = ssr_filter(k, feed)
     if beta == 0.0:
         return f
-    if loop == "cascade":
+    if placement == "cascade":
         return exponential_filter(beta).then(f)
     return feedback(f, beta)
 
@@ -924,9 +930,10 @@ def _noise_total(sigma: float, n: int, r: int) -> float:
     return sigma * sigma * r * (n - r)
 
 
+@renamed_keyword("loop", "placement", removed_in="0.3")
 def predicted_ratio(
     k: ArrayLike, sigma: float, speed: float, n: int, r: int, *, feed: str = "raw",
-    memory: float = 0.0, loop: str = "cascade",
+    memory: float = 0.0, placement: str = "cascade",
 ) -> Array | float:
     r"""Predicted MSD with SSR over the MSD of the same model without it.
 
@@ -941,7 +948,7 @@ def predicted_ratio(
     memory : float, optional
         The model's exponential memory ``beta`` in ``[0, 1)``; 0 (default) is
         the open loop.
-    loop : {"cascade", "feedback"}, optional
+    placement : {"cascade", "feedback"}, optional
         SSR on the model's output, or inside its loop (Algorithm 1).
 
     Returns
@@ -959,10 +966,10 @@ def predicted_ratio(
     --------
     >>> round(predicted_ratio(8, 0.02, 0.0, 16, 2), 12)       # static, open loop: 1 / k
     0.125
-    >>> bool(predicted_ratio(8, 0.02, 0.01, 16, 2, memory=0.9, loop="feedback") > 1)
+    >>> bool(predicted_ratio(8, 0.02, 0.01, 16, 2, memory=0.9, placement="feedback") > 1)
     True
     """
-    msd = predicted_msd(k, sigma, speed, n, r, feed=feed, memory=memory, loop=loop)
+    msd = predicted_msd(k, sigma, speed, n, r, feed=feed, memory=memory, placement=placement)
     # The model alone: the exponential filter's MSD (the observations' for memory 0).
     base = exponential_filter(memory).msd(check_truth(speed, "speed"), _noise_total(
         check_positive(sigma, "sigma"), *check_dims(n, r)))
@@ -971,8 +978,9 @@ def predicted_ratio(
     return float(out) if out.ndim == 0 else out
 
 
+@renamed_keyword("loop", "placement", removed_in="0.3")
 def help_threshold(
-    k: int, n: int, r: int, *, feed: str = "raw", memory: float = 0.0, loop: str = "cascade",
+    k: int, n: int, r: int, *, feed: str = "raw", memory: float = 0.0, placement: str = "cascade",
     exponent: float = 2.0,
 ) -> float:
     r"""The noise-to-speed ratio above which SSR lowers the MSD.
@@ -983,7 +991,7 @@ def help_threshold(
         Window size, ``>= 2`` (``k = 1`` is no regularization).
     n, r : int
         The Grassmannian G(n, r).
-    feed, memory, loop
+    feed, memory, placement
         As in :func:`predicted_ratio`.
     exponent : float, optional
         The exponent ``alpha`` in ``(0, 2]`` of the truth's variogram
@@ -1019,7 +1027,7 @@ def help_threshold(
     n, r = check_dims(n, r)
     beta = _check_memory(memory)
     unit = PowerVariogram(1.0, exponent)
-    g = total_filter(k, feed=feed, memory=beta, loop=loop)
+    g = total_filter(k, feed=feed, memory=beta, placement=placement)
     h = exponential_filter(beta)
     gain = h.noise_gain - g.noise_gain
     if not gain > 0:
@@ -1157,10 +1165,11 @@ class Diagnosis:
         """The errors' share, ``2 c (1 - beta^l)``, at :attr:`lags`."""
         return 2.0 * self.error_variance * (1.0 - self.memory**self.lags)
 
-    def predicted_ratio(self, k: int, feed: str = "raw", loop: str = "cascade") -> float:
+    @renamed_keyword("loop", "placement", removed_in="0.3")
+    def predicted_ratio(self, k: int, feed: str = "raw", placement: str = "cascade") -> float:
         """The predicted MSD ratio of SSR with window ``k`` on a model like this stream's.
 
-        ``loop="cascade"`` (default) is SSR applied to the recorded stream;
+        ``placement="cascade"`` (default) is SSR applied to the recorded stream;
         ``"feedback"`` is SSR inside the model's loop, valid when the model's
         memory is the exponential recursion the fit assumes. The lag costs are
         those of the fitted truth variogram (:func:`lag_cost`); NaN when the
@@ -1168,7 +1177,7 @@ class Diagnosis:
         """
         if not self.identifiable:
             return math.nan
-        g = total_filter(k, feed=feed, memory=self.memory, loop=loop)
+        g = total_filter(k, feed=feed, memory=self.memory, placement=placement)
         return msd_ratio(g, exponential_filter(self.memory), self.truth, self.noise)
 
 
@@ -1655,3 +1664,17 @@ def _unidentifiable(est: dict, intervals: dict, max_lag: int, n_boot: int,
             return (f"the predicted ratio is not determined (95 % interval {lo:.3g} to "
                     f"{hi:.3g}); record a longer stream")
     return "ok"
+
+
+def __getattr__(name: str) -> Any:
+    # PLACEMENTS was called LOOPS until 0.2 (the sweep's "loop" is its base model);
+    # the old name works, with a warning, until 0.3.
+    if name == "LOOPS":
+        warnings.warn(
+            "grassmann_ssr.theory.LOOPS is now called PLACEMENTS; the old name is deprecated "
+            "and will be removed in version 0.3",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return PLACEMENTS
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

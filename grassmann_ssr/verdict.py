@@ -6,7 +6,7 @@ what the ``grassmann-ssr diagnose`` command shows.
 
 Public API
 ----------
-predictions, Prediction, PLACEMENTS, best_window
+predictions, Prediction, PLACEMENT_WORDS, best_window
     The predicted best SSR window and MSD ratio per feed and placement
     (post hoc, the cascade; inside the model's loop, the feedback).
 verdict_lines, advice
@@ -32,7 +32,7 @@ from ._validation import check_int, choice
 from .selfexpr import FEEDS
 
 __all__ = [
-    "PLACEMENTS",
+    "PLACEMENT_WORDS",
     "Prediction",
     "advice",
     "best_window",
@@ -42,8 +42,8 @@ __all__ = [
     "verdict_lines",
 ]
 
-#: Where SSR sits, with the words the verdict uses: (loop, words).
-PLACEMENTS = (("cascade", "post hoc (cascade)"), ("feedback", "inside the loop (feedback)"))
+#: Where SSR sits, with the words the verdict uses: (placement, words).
+PLACEMENT_WORDS = (("cascade", "post hoc (cascade)"), ("feedback", "inside the loop (feedback)"))
 #: Verdict lines are wrapped to this width (under 100 characters).
 WIDTH = 98
 
@@ -56,7 +56,7 @@ class Prediction:
     ----------
     feed : str
         "raw" or "corrected".
-    loop : str
+    placement : str
         "cascade" (post hoc, on the recorded stream) or "feedback" (inside
         the model's loop, Algorithm 1 of the paper).
     best_window : int or float
@@ -69,16 +69,16 @@ class Prediction:
     """
 
     feed: str
-    loop: str
+    placement: str
     best_window: int | float
     ratio: float
     interval_window: tuple[float, float]
     interval_ratio: tuple[float, float]
 
 
-def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", *,
+def best_window(d: theory.Diagnosis, feed: str = "raw", placement: str = "feedback", *,
                 max_window: int = 4096) -> tuple[int | float, float]:
-    """The integer window minimising the predicted MSD for ``feed`` and ``loop``, and its ratio.
+    """The integer window minimising the predicted MSD for ``feed`` and ``placement``; its ratio.
 
     Windows are scanned from 1 until the lag term alone, the lag cost of the
     fitted truth variogram (:func:`grassmann_ssr.theory.lag_cost`; ``v^2
@@ -92,7 +92,7 @@ def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", 
     ----------
     d : Diagnosis
     feed : {"raw", "corrected"}, optional
-    loop : {"cascade", "feedback"}, optional
+    placement : {"cascade", "feedback"}, optional
     max_window : int, optional
         The largest window scanned (``math.inf`` is returned beyond it).
 
@@ -113,7 +113,7 @@ def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", 
     True
     """
     feed = choice(feed, FEEDS, "feed")
-    loop = choice(loop, theory.LOOPS, "loop")
+    placement = choice(placement, theory.PLACEMENTS, "placement")
     max_window = check_int(max_window, "max_window", 1)
     if not d.identifiable:
         return math.nan, math.nan
@@ -125,7 +125,7 @@ def best_window(d: theory.Diagnosis, feed: str = "raw", loop: str = "feedback", 
         return 1, 1.0  # nothing to average: any window only adds lag
     best_k, best = 1, base
     for k in range(2, max_window + 1):
-        g = theory.total_filter(k, feed=feed, memory=beta, loop=loop)
+        g = theory.total_filter(k, feed=feed, memory=beta, placement=placement)
         lag_term = theory.lag_cost(g, truth)
         if lag_term > best:
             break
@@ -160,21 +160,21 @@ def predictions(d: theory.Diagnosis, *, max_window: int = 4096) -> list[Predicti
     >>> tr = trajectories.make_trajectory("smooth", 16, 2, 600, rng=0, speed=0.002,
     ...                                   drift=[trajectories.IIDNoise(0.01)])
     >>> d = theory.diagnose(tr.observed, n_boot=0)
-    >>> [(p.feed, p.loop, p.best_window) for p in predictions(d)][:2]  # no memory: alike
+    >>> [(p.feed, p.placement, p.best_window) for p in predictions(d)][:2]  # no memory: alike
     [('raw', 'cascade', 12), ('raw', 'feedback', 12)]
     """
     max_window = check_int(max_window, "max_window", 1)
     out = []
     nan2 = (math.nan, math.nan)
     for feed in sorted(FEEDS, key=lambda f: f != "raw"):  # raw first: the paper's default
-        for loop, _ in PLACEMENTS:
-            if loop == "cascade":
-                out.append(Prediction(feed, loop, d.best_window[feed], d.ratio[feed],
+        for placement, _ in PLACEMENT_WORDS:
+            if placement == "cascade":
+                out.append(Prediction(feed, placement, d.best_window[feed], d.ratio[feed],
                                       d.intervals.get(f"best_window/{feed}", nan2),
                                       d.intervals.get(f"ratio/{feed}", nan2)))
             else:
-                k, ratio = best_window(d, feed, loop, max_window=max_window)
-                out.append(Prediction(feed, loop, k, ratio, nan2, nan2))
+                k, ratio = best_window(d, feed, placement, max_window=max_window)
+                out.append(Prediction(feed, placement, k, ratio, nan2, nan2))
     return out
 
 
@@ -224,7 +224,7 @@ def advice(d: theory.Diagnosis, preds: list[Prediction]) -> str:
         ratio = "" if best is None else f" (at best a ratio of {best.ratio:.2f})"
         return (f"SSR is not predicted to help{ratio}: the state moves too fast for its "
                 f"noise to be averaged away; leave it off.")
-    where = "applied post hoc to the recorded states" if best.loop == "cascade" else \
+    where = "applied post hoc to the recorded states" if best.placement == "cascade" else \
         "inside the model's loop"
     return (f"SSR should help: {where}, a {best.feed}-feed window of {int(best.best_window)} "
             f"is predicted to cut the mean squared error to {best.ratio:.0%} of the model's "
@@ -295,12 +295,12 @@ def verdict_lines(d: theory.Diagnosis, *, stream: str = "", preds: list[Predicti
                              f"{_interval(iv.get('memory', nan2))}")
     lines += _wrap("SSR", "best window k and predicted MSD ratio to no SSR (below 1: SSR helps)")
     for p in preds:
-        where = dict(PLACEMENTS)[p.loop]
+        where = dict(PLACEMENT_WORDS)[p.placement]
         text = f"{p.feed} feed, {where}: {_window(p.best_window)}, ratio {_num(p.ratio)}"
         extra = _interval(p.interval_ratio)
         if extra:
             text += f" ({extra})"
-        elif p.loop == "feedback":
+        elif p.placement == "feedback":
             text += " (no interval)"
         lines += textwrap.wrap(text, WIDTH, initial_indent="  - ", subsequent_indent=" " * 6)
     lines += _wrap("advice", advice(d, preds))
@@ -358,7 +358,8 @@ def record(d: theory.Diagnosis, preds: list[Prediction] | None = None, **extra: 
         "truth_exponent": d.truth_exponent,
         "intervals": {k: list(v) for k, v in d.intervals.items()},
         "predictions": [
-            {"feed": p.feed, "loop": p.loop, "best_window": p.best_window, "ratio": p.ratio,
+            {"feed": p.feed, "placement": p.placement, "best_window": p.best_window,
+             "ratio": p.ratio,
              "interval_best_window": list(p.interval_window),
              "interval_ratio": list(p.interval_ratio)} for p in preds],
         "advice": advice(d, preds),
@@ -435,9 +436,9 @@ def figure(d: theory.Diagnosis, preds: list[Prediction] | None = None, *, title:
         styles = {("raw", "cascade"): ("C0", "-"), ("raw", "feedback"): ("C0", "--"),
                   ("corrected", "cascade"): ("C3", "-"), ("corrected", "feedback"): ("C3", "--")}
         for p in preds:
-            color, ls = styles[(p.feed, p.loop)]
-            ratio = [d.predicted_ratio(int(k), p.feed, p.loop) for k in ks]
-            words = dict(PLACEMENTS)[p.loop].split(" (")[0]
+            color, ls = styles[(p.feed, p.placement)]
+            ratio = [d.predicted_ratio(int(k), p.feed, p.placement) for k in ks]
+            words = dict(PLACEMENT_WORDS)[p.placement].split(" (")[0]
             ax2.plot(ks, ratio, ls, color=color, lw=1.6, label=f"{p.feed} feed, {words}")
             if math.isfinite(p.best_window) and p.best_window <= kmax:
                 ax2.plot([p.best_window], [p.ratio], "o", color=color, ms=6, mfc="white")

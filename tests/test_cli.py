@@ -75,7 +75,7 @@ def test_verdict_json_and_figure(tmp_path, bases):
     for name in ("speed", "noise", "memory", "sigma"):
         assert rec[name] == pytest.approx(getattr(want, name), rel=1e-9)
     assert rec["intervals"]["speed"] == pytest.approx(list(want.intervals["speed"]), rel=1e-9)
-    cascade = {p["feed"]: p for p in rec["predictions"] if p["loop"] == "cascade"}
+    cascade = {p["feed"]: p for p in rec["predictions"] if p["placement"] == "cascade"}
     assert {f: cascade[f]["best_window"] for f in cascade} == want.best_window
     np.testing.assert_allclose(rec["variogram"]["measured"], want.variogram, rtol=1e-12)
     assert (tmp_path / "d.png").stat().st_size > 10_000

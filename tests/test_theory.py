@@ -176,8 +176,9 @@ from grassmann_ssr.theory import (  # noqa: E402
     predicted_ratio,
 )
 
-FILTER_CASES = [(k, feed, beta, loop) for k in (1, 2, 3, 8, 24) for feed in ("raw", "corrected")
-                for beta in (0.0, 0.3, 0.85) for loop in ("cascade", "feedback")]
+FILTER_CASES = [(k, feed, beta, placement) for k in (1, 2, 3, 8, 24)
+                for feed in ("raw", "corrected")
+                for beta in (0.0, 0.3, 0.85) for placement in ("cascade", "feedback")]
 
 
 def _lyapunov_noise_gain(g: Filter) -> float:
@@ -192,12 +193,12 @@ def _lyapunov_noise_gain(g: Filter) -> float:
     return float(D[0, 0] ** 2 + (C @ P @ C.T)[0, 0])
 
 
-@pytest.mark.parametrize(("k", "feed", "beta", "loop"), FILTER_CASES)
-def test_filter_lag_and_noise_gain_match_the_impulse_response(k, feed, beta, loop):
+@pytest.mark.parametrize(("k", "feed", "beta", "placement"), FILTER_CASES)
+def test_filter_lag_and_noise_gain_match_the_impulse_response(k, feed, beta, placement):
     # T1: the exact lag and noise gain against the impulse response computed by the
     # recursion itself (long enough for the tail to vanish) and against a Lyapunov
     # solution; every filter has unit DC gain and is stable.
-    g = total_filter(k, feed=feed, memory=beta, loop=loop)
+    g = total_filter(k, feed=feed, memory=beta, placement=placement)
     assert g.stable and g.dc_gain == pytest.approx(1.0, abs=1e-12)
     h = g.impulse_response(200_000)
     assert abs(h[-1]) < 1e-14  # the tail has vanished: the sums below are complete
@@ -211,9 +212,9 @@ def test_filter_lag_and_noise_gain_match_the_impulse_response(k, feed, beta, loo
 def test_cascade_closed_forms(k, beta):
     # T3: lags add under a cascade, and the raw feed's noise gain has a closed form.
     for feed, lag_f in (("raw", (k - 1) / 2), ("corrected", k * (k - 1) / 2)):
-        g = total_filter(k, feed=feed, memory=beta, loop="cascade")
+        g = total_filter(k, feed=feed, memory=beta, placement="cascade")
         assert g.lag == pytest.approx(beta / (1 - beta) + lag_f, rel=1e-12, abs=1e-12)
-    g = total_filter(k, feed="raw", memory=beta, loop="cascade")
+    g = total_filter(k, feed="raw", memory=beta, placement="cascade")
     assert cascade_raw_noise_gain(k, beta) == pytest.approx(g.noise_gain, rel=1e-12)
     # ... an explicit double sum over the taps of f (1/k each) and h's autocovariance
     n_h = (1 - beta) / (1 + beta)
@@ -248,26 +249,29 @@ def test_feedback_matches_a_simulated_loop_and_its_closed_form_lags(k, beta):
 def test_feedback_adds_lag_to_the_cascade(k, beta):
     # T5: inside the loop the window's lag is paid again through the memory:
     # raw feed, L_feedback - L_cascade = beta (k - 1) / (2 (1 - beta)) > 0.
-    cas = total_filter(k, memory=beta, loop="cascade")
-    fb = total_filter(k, memory=beta, loop="feedback")
+    cas = total_filter(k, memory=beta, placement="cascade")
+    fb = total_filter(k, memory=beta, placement="feedback")
     assert fb.lag - cas.lag == pytest.approx(beta * (k - 1) / (2 * (1 - beta)), rel=1e-12)
     # ... so SSR needs more noise per unit of speed to help inside the loop.
-    assert help_threshold(k, 16, 2, memory=beta, loop="feedback") > help_threshold(
-        k, 16, 2, memory=beta, loop="cascade")
+    assert help_threshold(k, 16, 2, memory=beta, placement="feedback") > help_threshold(
+        k, 16, 2, memory=beta, placement="cascade")
 
 
 def test_help_threshold_separates_help_from_hurt():
     # T3/T5: on either side of (sigma / v)* the predicted ratio is < 1 and > 1.
-    for loop in ("cascade", "feedback"):
+    for placement in ("cascade", "feedback"):
         for feed in ("raw", "corrected"):
             for beta in (0.0, 0.5, 0.8):
                 k, v = 8, 0.01
-                t = help_threshold(k, 16, 2, feed=feed, memory=beta, loop=loop)
+                t = help_threshold(k, 16, 2, feed=feed, memory=beta, placement=placement)
                 assert math.isfinite(t)
-                hi = predicted_ratio(k, 1.05 * t * v, v, 16, 2, feed=feed, memory=beta, loop=loop)
-                lo = predicted_ratio(k, 0.95 * t * v, v, 16, 2, feed=feed, memory=beta, loop=loop)
+                hi = predicted_ratio(k, 1.05 * t * v, v, 16, 2, feed=feed, memory=beta,
+                                     placement=placement)
+                lo = predicted_ratio(k, 0.95 * t * v, v, 16, 2, feed=feed, memory=beta,
+                                     placement=placement)
                 assert hi < 1 < lo
-                at = predicted_ratio(k, t * v, v, 16, 2, feed=feed, memory=beta, loop=loop)
+                at = predicted_ratio(k, t * v, v, 16, 2, feed=feed, memory=beta,
+                                     placement=placement)
                 assert at == pytest.approx(1.0, rel=1e-9)
     # Open loop, raw feed: sqrt(k (k - 1) / (4 s)).
     assert help_threshold(8, 16, 2) == pytest.approx(math.sqrt(8 * 7 / (4 * 28)), rel=1e-12)
@@ -279,21 +283,22 @@ def test_memory_zero_is_the_open_loop_law():
     ks = np.arange(1, 30)
     for feed in ("raw", "corrected"):
         base = predicted_msd(ks, 0.02, 0.003, 16, 2, feed=feed)
-        for loop in ("cascade", "feedback"):
+        for placement in ("cascade", "feedback"):
             np.testing.assert_array_equal(
-                predicted_msd(ks, 0.02, 0.003, 16, 2, feed=feed, memory=0.0, loop=loop), base)
+                predicted_msd(ks, 0.02, 0.003, 16, 2, feed=feed, memory=0.0,
+                              placement=placement), base)
         alg = [total_filter(int(k), feed=feed).msd(0.003, 0.02**2 * 28) for k in ks]
         np.testing.assert_allclose(alg, base, rtol=1e-12)
 
 
 def test_optimal_window_with_memory_is_the_brute_force_minimiser():
     for feed in ("raw", "corrected"):
-        for loop in ("cascade", "feedback"):
+        for placement in ("cascade", "feedback"):
             for beta, sigma, v in ((0.3, 0.02, 0.004), (0.8, 0.02, 0.002), (0.5, 0.01, 0.01)):
-                k = optimal_window(sigma, v, 16, 2, feed=feed, memory=beta, loop=loop)
+                k = optimal_window(sigma, v, 16, 2, feed=feed, memory=beta, placement=placement)
                 ks = np.arange(1, 80)
                 assert k < 40  # well inside the brute-force range
-                f = predicted_msd(ks, sigma, v, 16, 2, feed=feed, memory=beta, loop=loop)
+                f = predicted_msd(ks, sigma, v, 16, 2, feed=feed, memory=beta, placement=placement)
                 assert k == int(ks[np.argmin(f)])
     with pytest.raises(ValueError, match=r"integer: expected True with memory > 0"):
         optimal_window(0.01, 0.001, 16, 2, memory=0.5, integer=False)
@@ -301,14 +306,14 @@ def test_optimal_window_with_memory_is_the_brute_force_minimiser():
     assert optimal_window(0.01, 1e-7, 16, 2, memory=0.5, max_window=8) == math.inf
 
 
-def _ema_then_ssr(obs, beta, k, feed, loop):
+def _ema_then_ssr(obs, beta, k, feed, placement):
     """A model with exponential memory (FuseAlpha, corrected feed) and SSR after or inside it."""
     model = selfexpr.FuseAlpha(1 - beta, retraction="polar")
     reg = selfexpr.SSR(window=k, affinity="projection", combine="projector", feed=feed)
     y = None
     out = []
     for x in obs:
-        if loop == "cascade":
+        if placement == "cascade":
             y = reg.step(model.step(x))
         else:  # the model updates from the regularized state: feed y back as its memory
             z = x if y is None else mf.orthonormalize((1 - beta) * x + beta * y)
@@ -317,8 +322,8 @@ def _ema_then_ssr(obs, beta, k, feed, loop):
     return np.stack(out)
 
 
-@pytest.mark.parametrize("loop", ["cascade", "feedback"])
-def test_msd_law_with_memory_monte_carlo(loop):
+@pytest.mark.parametrize("placement", ["cascade", "feedback"])
+def test_msd_law_with_memory_monte_carlo(placement):
     # T2-T5 on the manifold: a noisy geodesic seen through an exponential memory with the
     # Grassmann-consistent SSR after it or inside its loop; the steady-state MSD against
     # the law (60 seeded trials of 80 frames, past a transient of ~30; 15 % tolerance, about
@@ -327,9 +332,9 @@ def test_msd_law_with_memory_monte_carlo(loop):
     rng = np.random.default_rng(31)
     truth, obs = _noisy_geodesic(rng, M, K, n, r, sigma, speed)
     for feed, k, beta in (("raw", 6, 0.5), ("corrected", 3, 0.4)):
-        err = [float(mf.dist_proj(_ema_then_ssr(obs[i], beta, k, feed, loop)[-1],
+        err = [float(mf.dist_proj(_ema_then_ssr(obs[i], beta, k, feed, placement)[-1],
                                   truth[i, -1])) ** 2 for i in range(M)]
-        pred = predicted_msd(k, sigma, speed, n, r, feed=feed, memory=beta, loop=loop)
+        pred = predicted_msd(k, sigma, speed, n, r, feed=feed, memory=beta, placement=placement)
         assert abs(np.mean(err) / pred - 1) < 0.15, (feed, np.mean(err), pred)
 
 
@@ -371,8 +376,8 @@ def test_filter_contract():
         Filter([1.0], [0.0, 1.0])
     with pytest.raises(ValueError, match=r"memory: expected a number in \[0, 1\)"):
         exponential_filter(1.0)
-    with pytest.raises(ValueError, match=r"loop: expected one of 'cascade', 'feedback'"):
-        total_filter(4, memory=0.5, loop="inside")
+    with pytest.raises(ValueError, match=r"placement: expected one of 'cascade', 'feedback'"):
+        total_filter(4, memory=0.5, placement="inside")
     with pytest.raises(TypeError, match=r"ssr: expected a Filter"):
         feedback([1.0], 0.5)
     with pytest.raises(ValueError, match=r"k: expected a window k >= 2"):
@@ -505,7 +510,7 @@ def test_tracker_noise_and_ssr_in_its_loop_follow_the_law():
     assert base == pytest.approx(exponential_filter(beta).msd(0.005, noise), rel=0.12)
     for feed, k in (("raw", 8), ("corrected", 3)):
         meas = msd(0.005, lambda feed=feed, k=k: selfexpr.SSR(window=k, feed=feed)) / base
-        pred = total_filter(k, feed=feed, memory=beta, loop="feedback").msd(0.005, noise) / \
+        pred = total_filter(k, feed=feed, memory=beta, placement="feedback").msd(0.005, noise) / \
             exponential_filter(beta).msd(0.005, noise)
         assert meas == pytest.approx(pred, rel=0.12), (feed, meas, pred)
 
@@ -517,13 +522,13 @@ def test_docs_threshold_table_matches_help_threshold():
     text = (Path(__file__).resolve().parents[1] / "docs" / "theory.md").read_text()
     head = next(line for line in text.splitlines() if line.startswith("| memory $\\beta$"))
     betas = [float(x) for x in head.strip("|").split("|")[1:]]
-    for loop in ("cascade", "feedback"):
+    for placement in ("cascade", "feedback"):
         row = next(line for line in text.splitlines()
-                   if line.startswith("| $(\\sigma/v)^*$, " + loop))
+                   if line.startswith("| $(\\sigma/v)^*$, " + placement))
         quoted = [float(x) for x in row.strip("|").split("|")[1:]]
         for beta, q in zip(betas, quoted, strict=True):
-            t = help_threshold(8, 16, 2, memory=beta, loop=loop)
-            assert q == pytest.approx(t, abs=0.006), (loop, beta, q, t)
+            t = help_threshold(8, 16, 2, memory=beta, placement=placement)
+            assert q == pytest.approx(t, abs=0.006), (placement, beta, q, t)
 
 
 def test_experiments_recipe_runs_as_written():
@@ -645,7 +650,7 @@ def test_window_checks_name_the_argument_k():
 
 
 def test_diagnose_distances_is_diagnose_from_distances_computed_by_hand():
-    # The distances of a stream of bases, by an explicit loop over lags and times (r minus
+    # The distances of a stream of bases, by an explicit placement over lags and times (r minus
     # the squared Frobenius norm of A^T B): the fit and bootstrap give diagnose's result.
     from grassmann_ssr.theory import block_bootstrap_indices, diagnose_distances
 
@@ -714,7 +719,7 @@ def test_predicted_ratio_defaults_shapes_and_degenerate_models():
     np.testing.assert_allclose(got, want, rtol=1e-13)
     one = predicted_ratio(3, sigma, v, n, r)
     assert type(one) is float and one == pytest.approx(want[2], rel=1e-13)
-    assert predicted_ratio(3, sigma, v, n, r, feed="raw", memory=0.0, loop="cascade") == one
+    assert predicted_ratio(3, sigma, v, n, r, feed="raw", memory=0.0, placement="cascade") == one
     # No noise: a model without memory is exact, so any lag makes the ratio infinite (k = 2)
     # and k = 1 is 0 / 0; neither raises nor warns.
     with np.errstate(all="raise"):
@@ -734,7 +739,7 @@ def test_diagnosis_predicted_ratio_defaults_and_a_static_exact_stream():
     d = diagnose_distances(np.repeat(gamma[:, None], 16, axis=1), n_boot=0)
     noise, mem = d.noise, d.memory
     for k in (1, 3, 6):
-        g = total_filter(k, feed="raw", memory=mem, loop="cascade")
+        g = total_filter(k, feed="raw", memory=mem, placement="cascade")
         want = g.msd(d.speed, noise) / exponential_filter(mem).msd(d.speed, noise)
         assert d.predicted_ratio(k) == pytest.approx(want, rel=1e-13)
         assert d.predicted_ratio(k) == d.predicted_ratio(k, "raw", "cascade")
@@ -1091,13 +1096,13 @@ def test_law_messages_and_scalar_returns_with_memory():
     for call, want in [
         (lambda: predicted_msd(2.5, 0.01, 0.001, 6, 2, memory=0.5),
          "k: expected integer windows with memory > 0, got 2.5"),
-        (lambda: predicted_msd(2, 0.01, 0.001, 6, 2, loop="x"),
-         "loop: expected one of 'cascade', 'feedback', got 'x'"),
+        (lambda: predicted_msd(2, 0.01, 0.001, 6, 2, placement="x"),
+         "placement: expected one of 'cascade', 'feedback', got 'x'"),
         (lambda: optimal_window(0.0, 0.001, 6, 2), "sigma: expected a finite number > 0, got 0.0"),
         (lambda: optimal_window(0.01, 0.001, 6, 2, feed="x"),
          "feed: expected one of 'corrected', 'raw', got 'x'"),
-        (lambda: optimal_window(0.01, 0.001, 6, 2, loop="x"),
-         "loop: expected one of 'cascade', 'feedback', got 'x'"),
+        (lambda: optimal_window(0.01, 0.001, 6, 2, placement="x"),
+         "placement: expected one of 'cascade', 'feedback', got 'x'"),
         (lambda: optimal_window(0.01, 0.001, 6, 2, memory=0.5, max_window=0),
          "max_window: expected an int >= 1, got 0"),
     ]:
@@ -1132,7 +1137,7 @@ def test_remaining_messages_and_warning_free_intervals():
 
 
 def test_feedbacks_message_and_the_bootstraps_defaults():
-    # Found by the full mutation run of issue 18. The loop takes a Filter, and says what it
+    # Found by the full mutation run of issue 18. The placement takes a Filter, and says what it
     # got; diagnose_distances' documented defaults are 200 replicates drawn with seed 0.
     from grassmann_ssr.theory import diagnose_distances
 
@@ -1157,21 +1162,21 @@ def test_the_memory_scan_settles_the_window_exactly_at_its_stopping_point():
     # (no larger window can win); computed here from the filters themselves.
     sigma, v, n, r = 0.02, 0.002, 6, 2
     noise = sigma * sigma * r * (n - r)
-    for memory, loop in ((0.5, "cascade"), (0.3, "feedback")):
-        best_k, best = 1, total_filter(1, memory=memory, loop=loop).msd(v, noise)
+    for memory, placement in ((0.5, "cascade"), (0.3, "feedback")):
+        best_k, best = 1, total_filter(1, memory=memory, placement=placement).msd(v, noise)
         k = 2
         while True:
-            g = total_filter(k, memory=memory, loop=loop)
+            g = total_filter(k, memory=memory, placement=placement)
             if v * v * g.lag ** 2 > best:
                 break
             if g.msd(v, noise) < best:
                 best_k, best = k, g.msd(v, noise)
             k += 1
         stop = k
-        assert optimal_window(sigma, v, n, r, memory=memory, loop=loop) == best_k
-        assert optimal_window(sigma, v, n, r, memory=memory, loop=loop,
+        assert optimal_window(sigma, v, n, r, memory=memory, placement=placement) == best_k
+        assert optimal_window(sigma, v, n, r, memory=memory, placement=placement,
                               max_window=stop) == best_k
-        assert optimal_window(sigma, v, n, r, memory=memory, loop=loop,
+        assert optimal_window(sigma, v, n, r, memory=memory, placement=placement,
                               max_window=stop - 1) == math.inf
 
 
@@ -1288,7 +1293,7 @@ def test_fuse_alpha_filter_refuses_what_has_no_steady_state() -> None:
        noise=st.floats(1e-8, 1e-2))
 def test_msd_ratio_is_the_ratio_of_the_two_laws(k: int, beta: float, speed: float,
                                                 noise: float) -> None:
-    g = total_filter(k, feed="raw", memory=beta, loop="feedback")
+    g = total_filter(k, feed="raw", memory=beta, placement="feedback")
     h = exponential_filter(beta)
     # The law of each filter summed from its impulse response (an independent computation).
     def law(f):
@@ -1301,7 +1306,7 @@ def test_msd_ratio_agrees_with_predicted_ratio_and_refuses_bad_input() -> None:
     sigma, v, n, r = 0.02, 0.004, 16, 2
     noise = sigma * sigma * r * (n - r)
     for k, feed in [(1, "raw"), (8, "raw"), (8, "corrected")]:
-        g = total_filter(k, feed=feed, memory=0.6, loop="cascade")
+        g = total_filter(k, feed=feed, memory=0.6, placement="cascade")
         assert msd_ratio(g, exponential_filter(0.6), v, noise) == pytest.approx(
             predicted_ratio(k, sigma, v, n, r, feed=feed, memory=0.6), rel=1e-12)
     assert math.isnan(msd_ratio(ssr_filter(4), ssr_filter(1), 0.0, 0.0))
@@ -1375,3 +1380,32 @@ def test_the_fit_pushes_a_coefficient_to_zero_at_every_scale():
             assert d.speed == pytest.approx(ref.speed * math.sqrt(a), rel=1e-12, abs=0.0)
             assert d.noise == pytest.approx(ref.noise * a, rel=1e-12, abs=0.0)
             assert d.memory == ref.memory
+
+
+def test_the_old_keyword_loop_still_works_with_a_warning_until_0_3() -> None:
+    # theory's `loop` is now `placement` (the sweep's "loop" is its base model).
+    import inspect
+
+    from grassmann_ssr import theory
+
+    new = total_filter(8, memory=0.5, placement="feedback")
+    with pytest.warns(DeprecationWarning, match=r"total_filter\(\): the keyword 'loop' is now "
+                                                r"called 'placement'.*removed in version 0\.3"):
+        old = total_filter(8, memory=0.5, loop="feedback")
+    np.testing.assert_array_equal(old.taps(), new.taps())
+    assert "placement" in inspect.signature(theory.Diagnosis.predicted_ratio).parameters
+    for fn, args in ((predicted_msd, (8, 0.02, 0.003, 16, 2)),
+                     (predicted_ratio, (8, 0.02, 0.003, 16, 2)),
+                     (optimal_window, (0.02, 0.003, 16, 2)),
+                     (help_threshold, (8, 16, 2))):
+        with pytest.warns(DeprecationWarning, match="'loop' is now called 'placement'"):
+            assert fn(*args, memory=0.5, loop="feedback") == fn(*args, memory=0.5,
+                                                                 placement="feedback")
+        assert "placement" in inspect.signature(fn).parameters
+        assert "loop" not in inspect.signature(fn).parameters
+    with pytest.raises(TypeError, match=r"got both 'loop' and 'placement'"):
+        total_filter(8, memory=0.5, loop="cascade", placement="feedback")
+    with pytest.warns(DeprecationWarning, match="theory.LOOPS is now called PLACEMENTS"):
+        assert theory.LOOPS == theory.PLACEMENTS == ("cascade", "feedback")
+    with pytest.raises(AttributeError, match="has no attribute 'LOOPZ'"):
+        theory.LOOPZ  # noqa: B018

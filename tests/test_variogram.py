@@ -200,7 +200,7 @@ def test_memory_variogram_and_cascade_monte_carlo(kind):
 
 
 def test_diagnose_reads_a_random_walk_and_predicts_ssr_post_hoc():
-    # T17 end to end on the manifold: an open-loop stream of a random walk on G(10, 2).
+    # T17 end to end on the manifold: an open-placement stream of a random walk on G(10, 2).
     # The exponent is found near 1 (the geodesic fit would force 2), and the predicted best
     # raw window and its ratio match SSR applied post hoc with the measured best window.
     n, r, sigma, T = 10, 2, 0.006, 1600
@@ -233,14 +233,14 @@ def test_diagnose_reads_a_random_walk_and_predicts_ssr_post_hoc():
 
 def test_help_threshold_with_a_variogram_exponent_separates_help_from_hurt():
     n, r, k = 16, 2, 8
-    for alpha, beta, loop in ((1.0, 0.0, "cascade"), (1.5, 0.5, "cascade"),
+    for alpha, beta, placement in ((1.0, 0.0, "cascade"), (1.5, 0.5, "cascade"),
                               (0.7, 0.5, "feedback")):
-        thr = theory.help_threshold(k, n, r, memory=beta, loop=loop, exponent=alpha)
+        thr = theory.help_threshold(k, n, r, memory=beta, placement=placement, exponent=alpha)
         truth = PowerVariogram(1e-6, alpha)
         for factor, helps in ((1.05, True), (0.95, False)):
             sigma = factor * thr * truth.speed
-            rho = theory.predicted_ratio(k, sigma, truth, n, r, memory=beta, loop=loop)
-            assert (rho < 1) == helps, (alpha, beta, loop, factor, rho)
+            rho = theory.predicted_ratio(k, sigma, truth, n, r, memory=beta, placement=placement)
+            assert (rho < 1) == helps, (alpha, beta, placement, factor, rho)
     # exponent 2 is the geodesic's threshold.
     assert theory.help_threshold(k, n, r, exponent=2.0) == theory.help_threshold(k, n, r)
 
@@ -249,14 +249,15 @@ def test_the_laws_take_a_truth_variogram_wherever_they_took_a_speed():
     n, r, sigma = 12, 2, 0.01
     walk = PowerVariogram(4e-6, 1.0)
     noise = sigma**2 * r * (n - r)
-    for memory, loop in ((0.0, "cascade"), (0.5, "cascade"), (0.5, "feedback")):
-        g = theory.total_filter(6, memory=memory, loop=loop)
+    for memory, placement in ((0.0, "cascade"), (0.5, "cascade"), (0.5, "feedback")):
+        g = theory.total_filter(6, memory=memory, placement=placement)
         h = theory.exponential_filter(memory)
         want = g.msd(walk, noise)
         assert want == pytest.approx(theory.lag_cost(g, walk) + noise * g.noise_gain, rel=1e-15)
-        assert theory.predicted_msd(6, sigma, walk, n, r, memory=memory, loop=loop) == \
+        assert theory.predicted_msd(6, sigma, walk, n, r, memory=memory, placement=placement) == \
             pytest.approx(want, rel=1e-12)
-        assert theory.predicted_ratio(6, sigma, walk, n, r, memory=memory, loop=loop) == \
+        assert theory.predicted_ratio(6, sigma, walk, n, r, memory=memory,
+                                      placement=placement) == \
             pytest.approx(want / h.msd(walk, noise), rel=1e-12)
         assert theory.msd_ratio(g, h, walk, noise) == pytest.approx(
             want / h.msd(walk, noise), rel=1e-12)
@@ -265,8 +266,9 @@ def test_the_laws_take_a_truth_variogram_wherever_they_took_a_speed():
         # The best window is the brute-force minimiser of the law.
         ks = np.arange(1, 80)
         brute = int(ks[np.argmin(theory.predicted_msd(ks, sigma, walk, n, r, memory=memory,
-                                                      loop=loop))])
-        assert theory.optimal_window(sigma, walk, n, r, memory=memory, loop=loop) == brute
+                                                      placement=placement))])
+        assert theory.optimal_window(sigma, walk, n, r, memory=memory,
+                                     placement=placement) == brute
     assert theory.optimal_window(sigma, PowerVariogram(0.0, 1.0), n, r) == math.inf
 
 

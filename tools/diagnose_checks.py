@@ -87,7 +87,8 @@ def real_motion(data: Path, work: Path) -> None:
         d = theory.diagnose(stream, n_boot=0)  # the in-memory route, for the same numbers
         assert abs(rec["speed"] - d.speed) <= 1e-9 * max(d.speed, 1e-300)
         st = stored[f"tune|{seq}|{cond}|lam={lam}|none|k=1|F=0|seed=0/diagnosis"]
-        fb = next(p for p in rec["predictions"] if p["feed"] == "raw" and p["loop"] == "feedback")
+        fb = next(p for p in rec["predictions"]
+                  if p["feed"] == "raw" and p["placement"] == "feedback")
         pred = "/".join(f"{d.predicted_ratio(k, 'raw', 'feedback'):.3g}" for k in (4, 8, 16))
         base = msd(seq, cond, lam, "tune", "none", 1)
         meas = ["/".join(f"{msd(seq, cond, lam, 'compare', reg, k) / base:.3g}"
@@ -119,7 +120,7 @@ def toy_loop(lengths: list[int], work: Path) -> None:
                 stream = toy_recurrent.run(model, fr, keep_readouts=True).readouts
                 burn = T // 4
                 rec = diagnose_file(stream[burn:], work / f"{loop}-{T}-{int(ratio)}.npy")
-                pc = {p["feed"]: p for p in rec["predictions"] if p["loop"] == "cascade"}
+                pc = {p["feed"]: p for p in rec["predictions"] if p["placement"] == "cascade"}
                 meas = sweep.law_cells.posthoc_ratios(stream, traj.truth, POSTHOC_WINDOWS, burn)
                 best = {f: (POSTHOC_WINDOWS[int(np.argmin(meas[i]))], float(meas[i].min()))
                         for i, f in enumerate(FEEDS)}

@@ -109,7 +109,7 @@ def phase_regime(loop: str, memory: float, k: int, feed: str, speed: float, nois
     effective, lag-matched one), small angles (bias and noise), and a loop
     whose lag is short against the measured tail.
     """
-    g = theory.total_filter(k, feed=feed, memory=memory, loop="feedback")
+    g = theory.total_filter(k, feed=feed, memory=memory, placement="feedback")
     lag = max(g.lag, theory.exponential_filter(memory).lag)
     reasons = [] if loop == "tracker" else ["nonlinear update"]
     if speed * lag > MAX_BIAS_ANGLE:
@@ -156,7 +156,7 @@ def phase_data(tab: Table, mem: Mapping[tuple[str, float | None], dict]) -> list
         s = int(r0["r"] * (r0["n"] - r0["r"]))
         sigma, speed, k, feed = r0["level"], r0["speed"], int(r0["window"]), r0["feed"]
         noise = _noise(tab, baseline_id(key), r0["loop"], sigma, speed, s, beta)
-        g = theory.total_filter(k, feed=feed, memory=beta, loop="feedback")
+        g = theory.total_filter(k, feed=feed, memory=beta, placement="feedback")
         predicted = theory.msd_ratio(g, theory.exponential_filter(beta), speed, noise)
         why = phase_regime(r0["loop"], beta, k, feed, speed, noise, int(r0["T"]))
         points.append(PhasePoint(r0["study"], r0["loop"], int(r0["n"]), int(r0["r"]), gamma,

@@ -136,7 +136,7 @@ def phase_tracker(points: Sequence[PhasePoint]) -> Figure | None:
         # every cell of this study).
         ratio_eff = sub[0].sigma / math.sqrt(sub[0].noise / s)
         grid = np.linspace(0.0, 0.95, 96)
-        bound = [theory.help_threshold(k, n, r, feed=feed, memory=b, loop="feedback")
+        bound = [theory.help_threshold(k, n, r, feed=feed, memory=b, placement="feedback")
                  * ratio_eff for b in grid]
         ax.plot(grid, bound, "k--", lw=1.2)
         ax.set_yscale("log")
@@ -248,7 +248,7 @@ def phase_attention(points: Sequence[PhasePoint]) -> Figure | None:
                             linewidths=1.2)
             beta = sub[0].memory
             t = theory.help_threshold(k, sub[0].n, sub[0].r, feed=feed, memory=beta,
-                                      loop="feedback")
+                                      placement="feedback")
             # in the law's noise: sigma_eff / v > t; sigma_eff is calibrated per cell, so the
             # line is drawn at the median sigma / sigma_eff of the panel's cells
             t *= float(np.median([p.sigma / math.sqrt(p.noise / (p.r * (p.n - p.r)))
