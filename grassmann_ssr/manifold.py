@@ -653,12 +653,7 @@ def dist_proj(U1: ArrayLike, U2: ArrayLike, *, check: bool = True) -> Array:
     >>> float(dist_proj(U1, U2))
     1e-12
     """
-    if check:
-        A = check_basis(U1, "U1")
-        B = check_basis(U2, "U2")
-    else:
-        A = _as_matrix_stack(U1, "U1", check_finite=False)
-        B = _as_matrix_stack(U2, "U2", check_finite=False)
+    A, B = _basis_arg(U1, "U1", check), _basis_arg(U2, "U2", check)
     _check_same_n(A, B, "U1", "U2")
     return _dist_proj(A, B)
 
@@ -799,6 +794,21 @@ def _check_tangent(U: Array, H: Array, name: str) -> None:
         )
 
 
+def _basis_arg(U: ArrayLike, name: str, check: bool) -> Array:
+    """A basis argument: validated (``check``), or only its shape (a caller's contract)."""
+    return check_basis(U, name) if check else _as_matrix_stack(U, name, check_finite=False)
+
+
+def _tangent_arg(U: Array, H: ArrayLike, name: str, check: bool) -> Array:
+    """A tangent argument at ``U``: validated (``check``), or only its shape."""
+    Hb = _as_matrix_stack(H, name, check_finite=check)
+    if check:
+        _check_tangent(U, Hb, name)
+    else:
+        _check_tangent_shape(U, Hb, name)
+    return Hb
+
+
 def exp(U: ArrayLike, H: ArrayLike, *, check: bool = True) -> Array:
     """Riemannian exponential of G(n, r) in the orthonormal-basis representation.
 
@@ -837,15 +847,8 @@ def exp(U: ArrayLike, H: ArrayLike, *, check: bool = True) -> Array:
     array([[0.],
            [1.]])
     """
-    if check:
-        Ub = check_basis(U, "U")
-        Hb = _as_matrix_stack(H, "H")
-        _check_tangent(Ub, Hb, "H")
-    else:
-        Ub = _as_matrix_stack(U, "U", check_finite=False)
-        Hb = _as_matrix_stack(H, "H", check_finite=False)
-        _check_tangent_shape(Ub, Hb, "H")
-    return _exp(Ub, Hb)
+    Ub = _basis_arg(U, "U", check)
+    return _exp(Ub, _tangent_arg(Ub, H, "H", check))
 
 
 def _exp(U: Array, H: Array) -> Array:
@@ -908,12 +911,7 @@ def log(U1: ArrayLike, U2: ArrayLike, *, check: bool = True) -> Array:
     >>> bool(np.allclose(exp(U1, H), U2))
     True
     """
-    if check:
-        A = check_basis(U1, "U1")
-        B = check_basis(U2, "U2")
-    else:
-        A = _as_matrix_stack(U1, "U1", check_finite=False)
-        B = _as_matrix_stack(U2, "U2", check_finite=False)
+    A, B = _basis_arg(U1, "U1", check), _basis_arg(U2, "U2", check)
     _check_same_n(A, B, "U1", "U2")
     _check_same_r(A, B, "U1", "U2")
     return _log(A, B)
@@ -1073,18 +1071,8 @@ def transport(
            [0.],
            [1.]])
     """
-    if check:
-        Ub = check_basis(U, "U")
-        Hb = _as_matrix_stack(H, "H")
-        _check_tangent(Ub, Hb, "H")
-        Db = _as_matrix_stack(Delta, "Delta")
-        _check_tangent(Ub, Db, "Delta")
-    else:
-        Ub = _as_matrix_stack(U, "U", check_finite=False)
-        Hb = _as_matrix_stack(H, "H", check_finite=False)
-        _check_tangent_shape(Ub, Hb, "H")
-        Db = _as_matrix_stack(Delta, "Delta", check_finite=False)
-        _check_tangent_shape(Ub, Db, "Delta")
+    Ub = _basis_arg(U, "U", check)
+    Hb, Db = _tangent_arg(Ub, H, "H", check), _tangent_arg(Ub, Delta, "Delta", check)
     _check_same_n(Hb, Db, "H", "Delta")
     tt = np.asarray(t, dtype=np.float64)
     if not np.all(np.isfinite(tt)):

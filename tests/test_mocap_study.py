@@ -32,6 +32,7 @@ import realmotion.cells
 import realmotion.report
 import realmotion.study
 from grassmann_ssr import theory
+from nrsfm_synthetic import deforming_sequence
 from realmotion.cells import MocapCell, MocapConfig, best_lams, shape_errors, under_smoothed
 from studykit import cross_machine, store
 from studykit.stats import Ratio
@@ -42,27 +43,14 @@ QUICK = ["--quick", "--quiet", "--no-figures"]
 OUTPUTS = ("results.csv", "arrays.npz", "config.json")
 
 
-def _deforming(P: int, F: int, seed: int) -> dict[str, np.ndarray]:
-    """S (3F, P) and W (2F, P) of a bending shape seen by a turning orthographic camera."""
-    g = np.random.default_rng(seed)
-    X0, D = g.standard_normal((P, 3)), g.standard_normal((P, 3))
-    S, W = np.empty((3 * F, P)), np.empty((2 * F, P))
-    for t in range(F):
-        X = X0 + 0.5 * np.sin(0.05 * t) * D
-        X -= X.mean(axis=0)
-        c, s = np.cos(0.08 * t), np.sin(0.08 * t)
-        R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0]])
-        S[3 * t : 3 * t + 3] = X.T
-        W[2 * t : 2 * t + 2] = R @ X.T
-    return {"S": S, "W": W}
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> Path:
     """A folder of two synthetic sequences (P and F differ; neither has ``Rs``)."""
     folder = tmp_path_factory.mktemp("nrsfm")
-    scipy.io.savemat(folder / "bend.mat", _deforming(10, 150, seed=1))
-    scipy.io.savemat(folder / "wave.mat", _deforming(14, 130, seed=2))
+    scipy.io.savemat(folder / "bend.mat", deforming_sequence(10, 150, seed=1))
+    scipy.io.savemat(folder / "wave.mat", deforming_sequence(14, 130, seed=2))
     return folder
 
 
@@ -243,7 +231,7 @@ def test_resume_on_other_data_is_refused(tmp_path: Path, quick_run: Path, data: 
     other = tmp_path / "other"
     other.mkdir()
     for name in ("bend", "wave"):
-        scipy.io.savemat(other / f"{name}.mat", _deforming(10, 150, seed=7))
+        scipy.io.savemat(other / f"{name}.mat", deforming_sequence(10, 150, seed=7))
     out = tmp_path / "r"
     shutil.copytree(quick_run, out)
     err = _refused(["--data", str(other), "--quick", "--resume", "--out", str(out)], capsys)
@@ -290,7 +278,7 @@ def test_bad_data_is_refused_before_any_work(tmp_path: Path, data: Path, capsys)
     err = _refused(["--data", str(data / "bend.mat"), str(twice), "--out", str(out)], capsys)
     assert "same sequence name 'bend'" in err
     short = tmp_path / "short.mat"
-    scipy.io.savemat(short, _deforming(8, 30, seed=3))
+    scipy.io.savemat(short, deforming_sequence(8, 30, seed=3))
     err = _refused(["--data", str(short), "--out", str(out)], capsys)
     assert "30 frames" in err
     assert not out.exists()

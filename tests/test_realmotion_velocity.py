@@ -19,22 +19,9 @@ import scipy.io
 import realmotion.cells
 from grassmann_ssr import manifold
 from grassmann_ssr.alphabeta import GeodesicAlphaBeta
+from nrsfm_synthetic import deforming_sequence
 from realmotion import velocity
 from realmotion.cells import MocapCell, run_cell
-
-
-def _bending(P: int, F: int, seed: int) -> dict[str, np.ndarray]:
-    """S (3F, P) and W (2F, P) of the benchmark's format: a bending shape, a turning camera."""
-    g = np.random.default_rng(seed)
-    X0, D = g.standard_normal((P, 3)), g.standard_normal((P, 3))
-    S, W = np.empty((3 * F, P)), np.empty((2 * F, P))
-    for t in range(F):
-        X = X0 + 0.5 * np.sin(0.05 * t) * D
-        X -= X.mean(axis=0)
-        c, s = np.cos(0.08 * t), np.sin(0.08 * t)
-        S[3 * t : 3 * t + 3] = X.T
-        W[2 * t : 2 * t + 2] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0]]) @ X.T
-    return {"S": S, "W": W}
 
 
 def _dwna_stream(index: float, T: int, seed: int, sigma: float = 2e-6):
@@ -115,7 +102,7 @@ def test_the_spec_builds_the_kalman_gains_of_the_index() -> None:
 @pytest.fixture(scope="module")
 def bend(tmp_path_factory) -> str:
     path = tmp_path_factory.mktemp("nrsfm") / "bend.mat"
-    scipy.io.savemat(path, _bending(10, 150, seed=1))
+    scipy.io.savemat(path, deforming_sequence(10, 150, seed=1))
     return str(path)
 
 

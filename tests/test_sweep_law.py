@@ -161,7 +161,7 @@ def test_phase_data_uses_the_tracker_noise_and_the_feedback_law():
     (p,) = lc.phase_data(tab, mem)
     noise = (sigma**2 + TOKEN_NOISE**2 / TOKENS_PER_FRAME) * 28
     expected = theory.predicted_ratio(k, math.sqrt(noise / 28), v, 16, 2, memory=beta,
-                                      loop="feedback")
+                                      placement="feedback")
     assert p.predicted == pytest.approx(expected, rel=1e-12)
     assert p.measured.value == pytest.approx(0.5, rel=1e-12) and p.measured.n == 3
 

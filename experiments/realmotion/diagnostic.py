@@ -263,11 +263,7 @@ def variogram_figure(rows: Sequence[dict], arrays, picks: Sequence[tuple[str, st
         ax.set_xlabel("lag l (frames)")
         ax.set_ylabel("E d(S_t, S_t+l)^2")
         ax.set_title(f"{seq}, {cond}, lam {lam:g}: alpha = {d['truth_exponent']:.2f}")
-    handles = {}
-    for ax in axes.flat:
-        for line in ax.get_lines():
-            handles.setdefault(line.get_label(), line)
-    figstyle.figure_legend(fig, list(handles.values()))
+    figstyle.figure_legend(fig, figstyle.lines_by_label(axes))
     return fig
 
 

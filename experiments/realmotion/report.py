@@ -626,11 +626,7 @@ def _over_time(rows, arrays, best, cfg: MocapConfig):
             ax.set_xlabel("frame")
             ax.set_ylabel("dist_proj(read-out, truth)")
             ax.set_title(f"{seq}, {cond}: lam = {lam:g} ({role})")
-    handles = {}
-    for ax in axes.flat:
-        for line in ax.get_lines():
-            handles.setdefault(line.get_label(), line)
-    figstyle.figure_legend(fig, list(handles.values()))
+    figstyle.figure_legend(fig, figstyle.lines_by_label(axes))
     return fig
 
 

@@ -63,6 +63,7 @@ __all__ = [
     "figure_legend",
     "fixed_ticks",
     "legend",
+    "lines_by_label",
     "own_styles",
     "plain_ticks",
     "proxy",
@@ -143,6 +144,19 @@ def figure_legend(fig: Figure, handles: Sequence[Any] | None = None,
     fewer where they would not fit the figure's width.
     """
     fig._figstyle_legend = (handles, labels, source, kwargs)  # type: ignore[attr-defined]
+
+
+def lines_by_label(axes: Any) -> list[Any]:
+    """The lines of all ``axes`` (an array or a sequence of Axes), one per label, first seen.
+
+    What :func:`figure_legend` takes when the panels draw overlapping sets of
+    series and the legend must name each once.
+    """
+    handles: dict[str, Any] = {}
+    for ax in np.ravel(axes):
+        for line in ax.get_lines():
+            handles.setdefault(line.get_label(), line)
+    return list(handles.values())
 
 
 # --------------------------------------------------------------------------- what covers what
