@@ -1257,7 +1257,7 @@ def mean_proj(
            [0.],
            [0.]])
     """
-    A = check_basis(Us, "Us") if check else _as_matrix_stack(Us, "Us", check_finite=False)
+    A = _basis_arg(Us, "Us", check)
     if A.ndim < 3:
         raise ValueError(f"Us: expected a stack of shape (..., k, n, r), got {A.shape}")
     k = A.shape[-3]

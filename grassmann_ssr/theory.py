@@ -414,38 +414,48 @@ def _msd_with_memory(k: int, v: float, noise: float, feed: str, beta: float,
     return v * v * lag * lag + noise * n_g
 
 
-def _scan_windows(v: float, noise: float, feed: str, beta: float, placement: str,
-                  max_window: int) -> int | float:
-    """The integer k minimising the MSD of the total filter (ties to the smaller)."""
-    best_k, best = 1, exponential_filter(beta).msd(v, noise)
+def _scan(base: float, terms: Any, noise: float, max_window: int) -> int | float:
+    """The integer k minimising ``lag_term(k) + noise * noise_gain(k)`` (ties to the smaller).
+
+    ``base`` is the MSD at k = 1 and ``terms(k)`` returns ``(lag_term, noise_gain)``.
+    The lag term grows with k, so the scan stops at the first k whose lag term
+    alone exceeds the best MSD; inf when it has not stopped by ``max_window``.
+    """
+    best_k, best = 1, base
     for k in range(2, max_window + 1):
-        lag, n_g = _lag_and_noise_gain(k, feed, beta, placement)
-        lag_term = v * v * lag * lag
+        lag_term, n_g = terms(k)
         if lag_term > best:
-            return best_k  # the lag grows with k: no larger window can do better
+            return best_k  # no larger window can do better
         value = lag_term + noise * n_g
         if value < best:
             best_k, best = k, value
     return math.inf
 
 
+def _scan_windows(v: float, noise: float, feed: str, beta: float, placement: str,
+                  max_window: int) -> int | float:
+    """:func:`_scan` for a truth at constant speed ``v``: the lag term is ``v^2 L^2``."""
+
+    def terms(k: int) -> tuple[float, float]:
+        lag, n_g = _lag_and_noise_gain(k, feed, beta, placement)
+        return v * v * lag * lag, n_g
+
+    return _scan(exponential_filter(beta).msd(v, noise), terms, noise, max_window)
+
+
 def _scan_truth(truth: Any, noise: float, feed: str, beta: float, placement: str,
                 max_window: int) -> int | float:
-    """:func:`_scan_windows` with a truth variogram: the lag term is :func:`lag_cost`.
+    """:func:`_scan` with a truth variogram: the lag term is :func:`lag_cost`.
 
     The stopping rule needs the lag cost to grow with k, which holds for the
     uniform window and its cascades (docs/theory.md, Proposition T15 (c)).
     """
-    best_k, best = 1, exponential_filter(beta).msd(truth, noise)
-    for k in range(2, max_window + 1):
+
+    def terms(k: int) -> tuple[float, float]:
         g = total_filter(k, feed=feed, memory=beta, placement=placement)
-        lag_term = lag_cost(g, truth)
-        if lag_term > best:
-            return best_k
-        value = lag_term + noise * g.noise_gain
-        if value < best:
-            best_k, best = k, value
-    return math.inf
+        return lag_cost(g, truth), g.noise_gain
+
+    return _scan(exponential_filter(beta).msd(truth, noise), terms, noise, max_window)
 
 
 # --------------------------------------------------------------------------- filters
