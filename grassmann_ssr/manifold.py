@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dgemm as _blas_dgemm
 
+from ._lapack import qr_thin, svd_thin
 from ._validation import as_generator, check_dims, check_int, check_positive, choice, eye
 
 __all__ = [
@@ -155,7 +156,7 @@ def _as_matrix_stack(A: ArrayLike, name: str, check_finite: bool = True) -> Arra
             f"{name}: expected shape (..., n, r) with n >= r >= 1, got {arr.shape}"
         )
     arr = arr.astype(np.float64, copy=False)
-    if check_finite and not np.all(np.isfinite(arr)):
+    if check_finite and not np.isfinite(arr).all():
         raise ValueError(f"{name}: expected finite entries, got NaN or Inf")
     return arr
 
@@ -307,14 +308,22 @@ def orthonormalize(A: ArrayLike) -> Array:
            [0., 0.]])
     """
     arr = _as_matrix_stack(A, "A")
-    Q, R = np.linalg.qr(arr)
-    d = np.diagonal(R, axis1=-2, axis2=-1)
-    absd = np.abs(d)
+    if arr.ndim == 2:
+        # One matrix (the toy models' case, several times per step): LAPACK directly,
+        # the same drivers as numpy.linalg.qr without its per-call overhead.
+        Q, R = qr_thin(arr)
+        d = R.diagonal()
+        absd = np.abs(d)
+        full_rank = absd.min() > arr.shape[0] * _EPS * absd.max() and absd.max() > 0
+    else:
+        Q, R = np.linalg.qr(arr)
+        d = np.diagonal(R, axis1=-2, axis2=-1)
+        absd = np.abs(d)
+        scale = absd.max(axis=-1, keepdims=True)
+        full_rank = (absd > arr.shape[-2] * _EPS * scale).all() and scale.all()
     # Rank test relative to the largest pivot: Householder QR is backward
     # stable, so a pivot below n * eps * max|R_ii| is indistinguishable from 0.
-    # (Array methods rather than np.any: this runs once per step of the toy models.)
-    scale = absd.max(axis=-1, keepdims=True)
-    if not (absd > arr.shape[-2] * _EPS * scale).all() or not scale.all():
+    if not full_rank:
         raise ValueError(
             f"A: expected full column rank {arr.shape[-1]}, got numerically "
             "rank-deficient columns"
@@ -396,7 +405,9 @@ def align(X: ArrayLike, target: ArrayLike) -> Array:
     B = _as_matrix_stack(target, "target")
     if A.shape != B.shape:
         raise ValueError(f"X, target: expected the same shape, got {A.shape} and {B.shape}")
-    u, _, vt = np.linalg.svd(_mT(A) @ B)
+    M = _mT(A) @ B
+    # One (r, r) matrix (a streaming step's case): LAPACK directly; thin = full here.
+    u, _, vt = svd_thin(M) if M.ndim == 2 else np.linalg.svd(M)
     return A @ (u @ vt)
 
 
@@ -1289,7 +1300,11 @@ def _mean_proj(A: Array, w: Array, tie_rtol: float = 1e-10) -> tuple[Array, Mean
     w = np.broadcast_to(w, (*batch, k))
     # (..., n, k r): columns of sqrt(w_i) U_i side by side.
     M = np.moveaxis(A * np.sqrt(w)[..., :, None, None], -3, -2).reshape(*batch, n, k * r)
-    W, s, _ = np.linalg.svd(M, full_matrices=False)
+    if M.shape[:-2] == (1,):
+        # One set (a streaming step's case): LAPACK directly, the same driver as numpy.
+        W, s, _ = (f[None] for f in svd_thin(M[0]))
+    else:
+        W, s, _ = np.linalg.svd(M, full_matrices=False)
     X = _sign_fix(W[..., :, :r])
     lam = s**2
     m = lam.shape[-1]

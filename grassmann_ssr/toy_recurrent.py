@@ -65,6 +65,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import manifold
+from ._lapack import singular_values, svd_thin
 from ._validation import (
     as_generator,
     check_dims,
@@ -542,7 +543,7 @@ class ToyAttention(_ToyModel):
         X = np.asarray(S, dtype=np.float64)
         if X.shape != (self.N, self.n):
             raise ValueError(f"S: expected shape ({self.N}, {self.n}), got {X.shape}")
-        _, _, Vt = np.linalg.svd(X, full_matrices=False)
+        _, _, Vt = svd_thin(X)
         return Vt[: self.r].T.copy()
 
     def logits(self, S: ArrayLike, F: ArrayLike) -> Array:
@@ -687,7 +688,7 @@ class ToyFactorization(_ToyModel):
 
     def _polar(self, L: Array) -> tuple[Array, Array]:
         """``L = B H``: B (n, r) orthonormal, spanning ``span L`` completed by E; H (r, r) >= 0."""
-        U, s, Vt = np.linalg.svd(L, full_matrices=False)
+        U, s, Vt = svd_thin(L)
         k = self._rank(s)
         if k < self.r:
             s = np.where(np.arange(self.r) < k, s, 0.0)
@@ -695,7 +696,7 @@ class ToyFactorization(_ToyModel):
             # The directions of E farthest from span L complete the basis (rank of the
             # projected E is >= r - k, since E has rank r).
             R = self.completion - Uk @ (Uk.T @ self.completion)
-            U = np.concatenate([Uk, np.linalg.svd(R, full_matrices=False)[0][:, : self.r - k]], 1)
+            U = np.concatenate([Uk, svd_thin(R)[0][:, : self.r - k]], 1)
         return U @ Vt, (Vt.T * s) @ Vt
 
     def readout(self, S: ArrayLike) -> Array:
@@ -712,7 +713,7 @@ class ToyFactorization(_ToyModel):
 
     def _interaction(self, S: Array, F: Array) -> tuple[Array, Array, Array]:
         X = np.concatenate([np.sqrt(self.lam) * S, F.T], axis=1)  # (n, r + m)
-        U, s, _ = np.linalg.svd(X, full_matrices=False)
+        U, s, _ = svd_thin(X)
         s = s[: self.r]
         # Directions at rounding level are absent, exactly: the memory's rank is explicit.
         s = np.where(s > self._tol * s[0], s, 0.0) if s[0] > 0 else s
@@ -731,7 +732,7 @@ class ToyFactorization(_ToyModel):
         # A memory of rank < r has no r-dimensional estimate yet (its read-out is partly
         # the completion basis): a regularizer would average that arbitrary completion
         # into later states, so it is not called until the memory has full rank.
-        return self._rank(np.linalg.svd(S_raw, compute_uv=False)) == self.r
+        return self._rank(singular_values(S_raw)) == self.r
 
     def _regularize(self, S_raw: Array, regularizer: StreamingRegularizer) -> Array:
         if self.regularize_on == "state":
