@@ -41,6 +41,14 @@ def _qr_workspace(m: int, n: int) -> tuple[int, int]:
     return geqrf, max(int(work[0]), 1)
 
 
+@functools.lru_cache(maxsize=64)
+def _upper(n: int) -> NDArray[np.bool_]:
+    """The (n, n) upper-triangle mask, diagonal included (read-only: it is shared)."""
+    mask = np.triu(np.ones((n, n), dtype=bool))
+    mask.flags.writeable = False
+    return mask
+
+
 @functools.lru_cache(maxsize=256)
 def _svd_workspace(m: int, n: int, compute_uv: bool) -> int:
     """The optimal workspace of ``dgesdd`` for an (m, n) matrix (thin factors)."""
@@ -73,7 +81,7 @@ def qr_thin(A: Array) -> tuple[Array, Array]:
     lw_qr, lw_q = _qr_workspace(m, n)
     qr, tau, _, info = lapack.dgeqrf(A, lwork=lw_qr)
     _check(info, "dgeqrf")
-    R = np.triu(qr[:n])
+    R = np.where(_upper(n), qr[:n], 0.0)  # numpy.triu, without its per-call mask build
     Q, _, info = lapack.dorgqr(qr, tau, lwork=lw_q, overwrite_a=1)
     _check(info, "dorgqr")
     # numpy returns C-ordered factors; so do these, because memory order steers the

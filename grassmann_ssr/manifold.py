@@ -308,28 +308,32 @@ def orthonormalize(A: ArrayLike) -> Array:
            [0., 0.]])
     """
     arr = _as_matrix_stack(A, "A")
+    # Rank test relative to the largest pivot: Householder QR is backward
+    # stable, so a pivot below n * eps * max|R_ii| is indistinguishable from 0.
     if arr.ndim == 2:
         # One matrix (the toy models' case, several times per step): LAPACK directly,
-        # the same drivers as numpy.linalg.qr without its per-call overhead.
+        # the same drivers as numpy.linalg.qr without its per-call overhead, and the
+        # r pivots tested as Python floats (a NaN fails every comparison, so it fails).
         Q, R = qr_thin(arr)
         d = R.diagonal()
-        absd = np.abs(d)
-        full_rank = absd.min() > arr.shape[0] * _EPS * absd.max() and absd.max() > 0
+        pivots = [abs(x) for x in d.tolist()]
+        floor = arr.shape[0] * _EPS * max(pivots)
+        full_rank = all(p > floor for p in pivots) and max(pivots) > 0
     else:
         Q, R = np.linalg.qr(arr)
         d = np.diagonal(R, axis1=-2, axis2=-1)
         absd = np.abs(d)
         scale = absd.max(axis=-1, keepdims=True)
         full_rank = (absd > arr.shape[-2] * _EPS * scale).all() and scale.all()
-    # Rank test relative to the largest pivot: Householder QR is backward
-    # stable, so a pivot below n * eps * max|R_ii| is indistinguishable from 0.
     if not full_rank:
         raise ValueError(
             f"A: expected full column rank {arr.shape[-1]}, got numerically "
             "rank-deficient columns"
         )
     # The pivots are nonzero here, so copysign is the sign of each (a -0.0 pivot failed).
-    return Q * np.copysign(1.0, d)[..., None, :]
+    # Q is the factorization's own array: it is scaled in place.
+    Q *= np.copysign(1.0, d)[..., None, :]
+    return Q
 
 
 def projector(U: ArrayLike) -> Array:

@@ -53,6 +53,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -183,7 +184,7 @@ def _check_window(S: ArrayLike, name: str = "S") -> Array:
             f"{name}: expected a window of shape (k, *state_shape) with k >= 1 and non-empty "
             f"states, got {a.shape}"
         )
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name}: expected finite entries, got NaN or Inf")
     return a
 
@@ -712,7 +713,7 @@ class _Streaming:
 
     @staticmethod
     def _reject_non_finite(x: Array) -> None:
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError("state: expected finite entries, got NaN or Inf (step rejected)")
         raise ValueError(
             "state: the squared norm overflows the floating-point range (step rejected)"
@@ -743,7 +744,7 @@ class Identity(_Streaming):
         ndarray, shape state_shape
         """
         x = self._check_state(state)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             self._reject_non_finite(x)
         self._shape, self._dtype = x.shape, x.dtype
         self.last_weights = np.ones(1)
@@ -831,7 +832,7 @@ class FuseAlpha(_Streaming):
             retraction; the regularizer is then left exactly as it was.
         """
         x = self._check_state(state)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             self._reject_non_finite(x)
         if self.retraction is not None and not (x.ndim == 2 and x.shape[0] >= x.shape[1]):
             raise ValueError(
@@ -914,7 +915,7 @@ class FixedWindow(_Streaming):
         g = real_array(taps, "taps").astype(np.float64)
         if g.ndim != 1 or g.size == 0:
             raise ValueError(f"taps: expected a non-empty 1-D array, got shape {g.shape}")
-        if not np.all(np.isfinite(g)):
+        if not np.isfinite(g).all():
             raise ValueError("taps: expected finite weights, got NaN or Inf")
         partial = np.cumsum(g)
         if not np.all(partial > 0):
@@ -958,7 +959,7 @@ class FixedWindow(_Streaming):
             it was.
         """
         x = self._check_state(state)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             self._reject_non_finite(x)
         if self.combine == "projector":
             if not (x.ndim == 2 and x.shape[0] >= x.shape[1]):
@@ -974,6 +975,18 @@ class FixedWindow(_Streaming):
         self._window = window
         self.last_weights = w
         return out.astype(x.dtype)
+
+
+@functools.lru_cache(maxsize=4096)
+def _ring_order(m: int, full: bool, p: int) -> Array:
+    """The physical slots of a ring of m states, oldest first, whose newest is slot p.
+
+    Read-only and shared: a streaming step only indexes with it, and a window of k
+    states has at most 2 k distinct orders, so each is built once, not every step.
+    """
+    order = (p + 1 + np.arange(m)) % m if full else np.arange(m)
+    order.flags.writeable = False
+    return order
 
 
 class _RingPositions(NamedTuple):
@@ -1143,9 +1156,7 @@ class SSR(_Streaming):
     # -- inspection -----------------------------------------------------------------
     def _order(self, m: int, full: bool, p: int) -> Array:
         """Physical slots of the window of m states, oldest first (current = slot p)."""
-        if full:
-            return (p + 1 + np.arange(m)) % m
-        return np.arange(m)
+        return _ring_order(m, full, p)
 
     def window_states(self) -> Array:
         """The buffered states, oldest first: a copy of shape ``(m, *state_shape)``."""
@@ -1251,7 +1262,7 @@ class SSR(_Streaming):
         if self.retraction is not None or self._needs_basis:
             if not (x.ndim == 2 and x.shape[0] >= x.shape[1]):
                 raise ValueError(f"state: expected a basis (n, r) with n >= r, got {x.shape}")
-            if not np.all(np.isfinite(x)):
+            if not np.isfinite(x).all():
                 self._reject_non_finite(x)
         if self._needs_basis:
             check_basis(x, "state")
@@ -1369,7 +1380,7 @@ class SSR(_Streaming):
         # product reads the window once.
         self._slot(pos.p)[...] = x
         shat = self._linear(c_phys, pos.m)
-        if not convex and not np.all(np.isfinite(shat)):
+        if not convex and not np.isfinite(shat).all():
             raise ValueError(
                 "state: the correction overflows the floating-point range (step rejected)"
             )
@@ -1394,7 +1405,7 @@ class SSR(_Streaming):
             gh[..., -1] = np.einsum("...i,...i->...", c, gh)
             return gh
         gh = self._inner(pos.others, shat, pos.m, pos.p)
-        if not np.all(np.isfinite(gh[..., pos.p])):
+        if not np.isfinite(gh[..., pos.p]).all():
             raise ValueError("state: the correction's squared norm overflows (step rejected)")
         return gh[..., pos.order]
 

@@ -57,6 +57,7 @@ References
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
@@ -225,7 +226,7 @@ class _ToyModel(ABC):
                 )
             F = F[mk]
         F = F.astype(np.float64, copy=True)
-        if not np.all(np.isfinite(F)):
+        if not np.isfinite(F).all():
             raise ValueError("tokens: expected finite valid tokens, got NaN or Inf")
         return F
 
@@ -297,7 +298,7 @@ class _ToyModel(ABC):
             wrong shape or with non-finite entries.
         """
         S_prev = self._S
-        if valid and token_mask is not None and not np.any(token_mask):
+        if valid and token_mask is not None and not np.asarray(token_mask).any():
             valid = False  # nothing observed: the same as a masked frame
         if not valid:
             B = self.readout(S_prev)
@@ -308,8 +309,8 @@ class _ToyModel(ABC):
         S_raw, Y, B_head = self._interaction(S_prev, F)
         # Head: rebuild the tokens from their coefficients in the Interaction's basis.
         recon = Y @ B_head.T
-        nF = float(np.linalg.norm(F))
-        err = float(np.linalg.norm(F - recon)) / nF if nF > 0 else 0.0
+        nF = _frobenius(F)
+        err = _frobenius(F - recon) / nF if nF > 0 else 0.0
         weights = None
         if regularizer is not None and self._regularizable(S_raw):
             S_new = self._regularize(S_raw, regularizer)
@@ -332,6 +333,16 @@ class _ToyModel(ABC):
         return StepOutput(S_new.copy(), S_raw, B, B_raw, Y, recon, err, weights, True)
 
 
+def _frobenius(X: Array) -> float:
+    """``float(numpy.linalg.norm(X))`` for a float64 array, by numpy's own formula.
+
+    ``sqrt(x . x)`` over the flattened array, as ``numpy.linalg.norm`` computes the
+    Frobenius norm (the same bits), without its per-call dispatch: twice per step.
+    """
+    x = X.ravel(order="K")
+    return math.sqrt(x.dot(x))
+
+
 def _finite_of_shape(a: ArrayLike, shape: tuple[int, ...], name: str, what: str) -> Array:
     """``a`` as float64 (not copied if it is), finite and of ``shape``; else a ValueError.
 
@@ -339,7 +350,7 @@ def _finite_of_shape(a: ArrayLike, shape: tuple[int, ...], name: str, what: str)
     word for the value in the message (``"array"``, ``"state"``).
     """
     S = np.asarray(a, dtype=np.float64)
-    if S.shape != shape or not np.all(np.isfinite(S)):
+    if S.shape != shape or not np.isfinite(S).all():
         raise ValueError(
             f"{name}: expected a finite {what} of shape {shape}, got shape {S.shape}"
             + ("" if S.shape != shape else " with NaN or Inf")
@@ -1040,7 +1051,7 @@ def run(
         ok = bool(vm[t])
         # Non-finite valid tokens of a valid frame (the only entries the model reads); checked
         # frame by frame so that no temporary of the stream's size is formed.
-        if ok and not np.all(np.isfinite(X[t][tm[t]])):
+        if ok and not np.isfinite(X[t][tm[t]]).all():
             if nonfinite == "raise":
                 raise ValueError(
                     f"frames: expected finite tokens, got NaN or Inf in frame {t} (pass "
