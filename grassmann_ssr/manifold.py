@@ -32,6 +32,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from typing import Literal, NamedTuple
@@ -161,6 +162,12 @@ def _as_matrix_stack(A: ArrayLike, name: str, check_finite: bool = True) -> Arra
     return arr
 
 
+@functools.lru_cache(maxsize=8)
+def _default_atol(dtype: np.dtype) -> float:
+    """``sqrt(eps)`` of a float dtype: :func:`check_basis`'s default tolerance."""
+    return float(np.sqrt(np.finfo(dtype).eps))
+
+
 def check_basis(U: ArrayLike, name: str = "U", atol: float | None = None) -> Array:
     """Validate a stack of orthonormal bases and return it as float64.
 
@@ -203,7 +210,7 @@ def check_basis(U: ArrayLike, name: str = "U", atol: float | None = None) -> Arr
     raw = np.asarray(U)
     if atol is None:
         dt = raw.dtype if raw.dtype.kind == "f" else np.dtype(np.float64)
-        atol = float(np.sqrt(np.finfo(dt).eps))
+        atol = _default_atol(dt)
     arr = _as_matrix_stack(raw, name, check_finite=False)
     # One pass over U (its Gram matrix) decides everything: a NaN or Inf entry of
     # U reaches its column's diagonal entry of U^T U, so max |U^T U - I| is then
@@ -1202,8 +1209,13 @@ def _check_weights(
 
 def _sign_fix(U: Array) -> Array:
     """Make the entry of largest magnitude in each column positive (deterministic output)."""
-    idx = np.argmax(np.abs(U), axis=-2)[..., None, :]
-    s = np.sign(np.take_along_axis(U, idx, axis=-2))
+    *lead, n, r = U.shape
+    flat = U.reshape(-1, n, r)
+    # The entry of largest magnitude of every column of every matrix, by one fancy
+    # index (take_along_axis picks the same entries at several times the call cost).
+    rows = np.abs(flat).argmax(axis=-2)
+    picked = flat[np.arange(flat.shape[0])[:, None], rows, np.arange(r)]
+    s = np.sign(picked).reshape(*lead, 1, r)
     return U * np.where(s == 0, 1.0, s)
 
 
@@ -1300,10 +1312,12 @@ def _mean_proj(A: Array, w: Array, tie_rtol: float = 1e-10) -> tuple[Array, Mean
     """
     *lead, k, n, r = A.shape
     batch = np.broadcast_shapes(tuple(lead), w.shape[:-1])
-    A = np.broadcast_to(A, (*batch, k, n, r))
-    w = np.broadcast_to(w, (*batch, k))
-    # (..., n, k r): columns of sqrt(w_i) U_i side by side.
-    M = np.moveaxis(A * np.sqrt(w)[..., :, None, None], -3, -2).reshape(*batch, n, k * r)
+    if A.shape[:-3] != batch:
+        A = np.broadcast_to(A, (*batch, k, n, r))
+    if w.shape[:-1] != batch:
+        w = np.broadcast_to(w, (*batch, k))
+    # (..., n, k r): columns of sqrt(w_i) U_i side by side (axis k moved next to r).
+    M = np.swapaxes(A * np.sqrt(w)[..., :, None, None], -3, -2).reshape(*batch, n, k * r)
     if M.shape[:-2] == (1,):
         # One set (a streaming step's case): LAPACK directly, the same driver as numpy.
         W, s, _ = (f[None] for f in svd_thin(M[0]))
@@ -1321,7 +1335,7 @@ def _mean_proj(A: Array, w: Array, tie_rtol: float = 1e-10) -> tuple[Array, Mean
     else:
         gap = (lam_top[..., r - 1] - lam_top[..., r]) / lam_top[..., 0]
     unique = gap > tie_rtol
-    if not np.all(unique):
+    if not unique.all():
         warnings.warn(
             f"mean_proj: the mean is not unique for {int(np.size(unique) - unique.sum())} "
             f"set(s): eigenvalues r and r+1 of the weighted projector sum tie "

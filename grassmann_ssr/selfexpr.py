@@ -231,7 +231,8 @@ def _weights_from_gram(
     """
     k = G.shape[-1]
     m = 1 if last_row else k
-    self_mask = eye(k, bool)[k - m :]  # True at each row's own state (exclude_self)
+    # True at each row's own state (read only with exclude_self).
+    self_mask = eye(k, bool)[k - m :] if exclude_self else None
     tau: float | Array | None = None
     if not np.isfinite(G).all():
         # Overflowing inner products (states near the float limit): no weights
@@ -468,13 +469,13 @@ def _retract(X: Array, retraction: str | None) -> Array:
 
 def _check_projector_weights(C: Array) -> None:
     """Weights of an extrinsic mean: non-negative, with a positive sum in every row."""
-    if np.any(C < 0):
+    if (C < 0).any():
         raise ValueError(
             "weights: combine='projector' needs non-negative weights (a weighted extrinsic "
             f"mean), got min {float(C.min()):.3g}; use a non-negative affinity such as "
             "'projection', 'softmax' or 'dot' on positively correlated states"
         )
-    if np.any(C.sum(axis=-1) <= 0):
+    if (C.sum(axis=-1) <= 0).any():
         raise ValueError(
             "weights: combine='projector' needs a positive weight in every row, got a row "
             "of zeros"
@@ -1423,10 +1424,10 @@ class SSR(_Streaming):
             g = np.empty(m)
             y64 = y.astype(np.float64)
             for sl in others:
-                M = np.einsum("lnp,nq->lpq", buf[sl].astype(np.float64), y64)
+                M = np.einsum("lnp,nq->lpq", buf[sl].astype(np.float64, copy=False), y64)
                 g[sl] = np.einsum("lpq,lpq->l", M, M)
             yty = y64.T @ y64
-            g[p] = float(np.sum(yty * yty))
+            g[p] = float((yty * yty).sum())
             return g
         if self.granularity == "token":
             # buf is (N, window, D): one batched gemv per token over ALL m slots, the
