@@ -54,6 +54,7 @@ References
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -197,6 +198,8 @@ def _normalise_rows(phi: Array) -> tuple[Array, Array]:
     square block it is ``e_i`` and for the last row alone it is the current
     state.
     """
+    if phi.shape[:-1] == (1,):
+        return _normalise_one_row(phi)
     with np.errstate(invalid="ignore", over="ignore"):
         s = phi.sum(axis=-1)
         mass = np.abs(phi).sum(axis=-1)
@@ -209,6 +212,23 @@ def _normalise_rows(phi: Array) -> tuple[Array, Array]:
         identity_rows = eye(k)[k - m :]
         C = np.where(degenerate[..., None], np.broadcast_to(identity_rows, C.shape), C)
     return C, degenerate
+
+
+def _normalise_one_row(phi: Array) -> tuple[Array, Array]:
+    """:func:`_normalise_rows` of a (1, k) block (a streaming state step's last row).
+
+    The same reductions over the same k contiguous values, so the same bits, with the
+    degeneracy test on two Python floats instead of five array operations.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        s = float(phi.sum())
+        mass = float(np.abs(phi).sum())
+    if math.isfinite(mass) and not s <= DEGENERATE_RTOL * mass:
+        # s > rtol * mass >= |phi_j| rtol: the quotients are at most 1 / rtol, no overflow.
+        return phi / s, np.zeros(1, dtype=bool)
+    identity = np.zeros_like(phi)
+    identity[0, -1] = 1.0
+    return identity, np.ones(1, dtype=bool)
 
 
 def _weights_from_gram(
@@ -1298,7 +1318,8 @@ class SSR(_Streaming):
         instead of by a separate pass over the state.
         """
         g = self._inner(pos.others, x, pos.m, pos.p)
-        if not np.isfinite(g[..., pos.p]).all():
+        gp = g[..., pos.p]
+        if not (math.isfinite(gp) if gp.ndim == 0 else np.isfinite(gp).all()):
             self._reject_non_finite(x)
         return g
 
@@ -1350,7 +1371,8 @@ class SSR(_Streaming):
         if self.affinity != "lsr":
             # Rows normalised to sum 1: a non-negative row sums to 1 within
             # m * eps, so the sum test below cannot fail and is skipped.
-            return bool((c >= 0).all())
+            # (The least entry is >= 0 exactly when all are; NaN fails both ways.)
+            return bool(c.min() >= 0)
         return bool((c >= 0).all() and (c.sum(axis=-1) <= 1.0 + 1e-9).all())
 
     def _combine(self, pos: _RingPositions, x: Array, c: Array, convex: bool) -> Array:

@@ -683,9 +683,10 @@ class ToyFactorization(_ToyModel):
         shape = (self.n, self.r)
         self._S0 = np.zeros(shape) if init is None else _finite_init(init, shape)
         self._S = self._S0.copy()
-        # (L, B, H) of the last Interaction, L = B H: the basis path of _regularize
-        # reuses the factors of the very array it gets instead of a second SVD.
-        self._raw_polar: tuple[Array, Array, Array] | None = None
+        # (L, B, H, rank L) of the last Interaction, L = B H: _regularizable and the basis
+        # path of _regularize reuse the factors of the very array they get instead of
+        # another SVD.
+        self._raw_polar: tuple[Array, Array, Array, int] | None = None
 
     @property
     def has_memory(self) -> bool:  # type: ignore[override]
@@ -697,8 +698,9 @@ class ToyFactorization(_ToyModel):
         """Numerical rank from singular values in descending order (0 for all zeros)."""
         return int(np.sum(s > self._tol * s[0])) if s[0] > 0 else 0
 
-    def _polar(self, L: Array) -> tuple[Array, Array]:
-        """``L = B H``: B (n, r) orthonormal, spanning ``span L`` completed by E; H (r, r) >= 0."""
+    def _polar(self, L: Array) -> tuple[Array, Array, int]:
+        """``L = B H`` and ``rank L``: B (n, r) orthonormal, spanning ``span L`` completed by
+        E; H (r, r) >= 0."""
         U, s, Vt = svd_thin(L)
         k = self._rank(s)
         if k < self.r:
@@ -708,7 +710,7 @@ class ToyFactorization(_ToyModel):
             # projected E is >= r - k, since E has rank r).
             R = self.completion - Uk @ (Uk.T @ self.completion)
             U = np.concatenate([Uk, svd_thin(R)[0][:, : self.r - k]], 1)
-        return U @ Vt, (Vt.T * s) @ Vt
+        return U @ Vt, (Vt.T * s) @ Vt, k
 
     def readout(self, S: ArrayLike) -> Array:
         """The polar factor of the state, an (n, r) orthonormal basis of its span (completed).
@@ -735,14 +737,17 @@ class ToyFactorization(_ToyModel):
             sign = np.sign(np.sum(L * S, axis=0))
             L = L * np.where(sign == 0, 1.0, sign)
         # readout(L) is _polar(L)[0] (L is already a float64 array of the state's shape).
-        B, H = self._polar(L)
-        self._raw_polar = (L, B, H)
+        B, H, k = self._polar(L)
+        self._raw_polar = (L, B, H, k)
         return L, F @ B, B
 
     def _regularizable(self, S_raw: Array) -> bool:
         # A memory of rank < r has no r-dimensional estimate yet (its read-out is partly
         # the completion basis): a regularizer would average that arbitrary completion
         # into later states, so it is not called until the memory has full rank.
+        cached = self._raw_polar
+        if cached is not None and cached[0] is S_raw:
+            return cached[3] == self.r  # the rank _polar found, by the same _rank test
         return self._rank(singular_values(S_raw)) == self.r
 
     def _regularize(self, S_raw: Array, regularizer: StreamingRegularizer) -> Array:
@@ -758,7 +763,7 @@ class ToyFactorization(_ToyModel):
                 ) from exc
             return _finite_of_shape(out, S_raw.shape, "regularizer", "state")
         cached = self._raw_polar
-        B, H = cached[1:] if cached is not None and cached[0] is S_raw else self._polar(S_raw)
+        B, H = cached[1:3] if cached is not None and cached[0] is S_raw else self._polar(S_raw)[:2]
         # A copy: B may also be the step's raw read-out, which the regularizer must not touch.
         X = _finite_of_shape(regularizer.step(B.copy()), B.shape, "regularizer", "state")
         try:
