@@ -297,6 +297,19 @@ class _ToyModel(ABC):
             On bad tokens (see :meth:`encode`), or a regularizer output of the
             wrong shape or with non-finite entries.
         """
+        return self._step(tokens, valid, token_mask, regularizer, raw_readout=True)
+
+    def _step(
+        self,
+        tokens: ArrayLike,
+        valid: bool,
+        token_mask: ArrayLike | None,
+        regularizer: StreamingRegularizer | None,
+        raw_readout: bool,
+    ) -> StepOutput:
+        """:meth:`step`; with ``raw_readout=False`` the raw read-out is left out (None)
+        where the Interaction's basis is not the read-out (for :func:`run` without raw
+        deviations: one read-out per step less, the same state and read-out)."""
         S_prev = self._S
         if valid and token_mask is not None and not np.asarray(token_mask).any():
             valid = False  # nothing observed: the same as a masked frame
@@ -321,7 +334,10 @@ class _ToyModel(ABC):
         # The read-out is always computed by readout() from the state itself, so that a
         # regularizer returning the same bytes gives the same read-out bytes; where the
         # Interaction's basis is that very computation (_head_is_readout), it is reused.
-        B_raw = B_head if self._head_is_readout else self.readout(S_raw)
+        if self._head_is_readout:
+            B_raw = B_head
+        else:
+            B_raw = self.readout(S_raw) if raw_readout or S_new is S_raw else None
         if S_new is S_raw:
             B = B_raw
         else:
@@ -965,6 +981,7 @@ def run(
     keep_states: bool = False,
     keep_readouts: bool = False,
     keep_weights: bool = True,
+    keep_raw_deviations: bool = True,
     nonfinite: str = "raise",
 ) -> RunResult:
     """Run a toy model over a stream in closed loop with a regularizer (Algorithm 1).
@@ -992,6 +1009,11 @@ def run(
     keep_states, keep_readouts, keep_weights : bool, optional
         Which per-frame outputs to store (the model itself holds one state:
         memory beyond the stored outputs does not grow with T).
+    keep_raw_deviations : bool, optional
+        False: ``raw_deviations`` is None, and the raw state's read-out is not
+        computed where the Interaction does not give it (:class:`ToyTracker`
+        with a regularizer: one QR per step less). Every other output is the
+        same, bit for bit.
     nonfinite : {"raise", "skip"}, optional
         A valid frame with NaN or Inf among its valid tokens raises
         (``"raise"``) or is skipped like a masked frame (``"skip"``).
@@ -1041,7 +1063,7 @@ def run(
     if regularizer is not None:
         regularizer.reset()
     dev = np.empty(T) if U is not None else None
-    raw_dev = np.empty(T) if U is not None else None
+    raw_dev = np.empty(T) if U is not None and keep_raw_deviations else None
     recon = np.empty(T)
     updated = np.empty(T, dtype=bool)
     weights: list[NDArray[Any] | None] = []
@@ -1051,7 +1073,8 @@ def run(
     # batch instead of two per frame (the same values, bit for bit), with a buffer whose
     # size does not depend on T. The truth was validated once, above; each batch of
     # read-outs is validated once, so the distances themselves skip the checks.
-    chunk = np.empty((2, min(_DEV_CHUNK, T), model.n, model.r)) if U is not None else None
+    kinds = 2 if raw_dev is not None else 1  # read-outs measured: the state's, the raw one
+    chunk = np.empty((kinds, min(_DEV_CHUNK, T), model.n, model.r)) if U is not None else None
     for t in range(T):
         ok = bool(vm[t])
         # Non-finite valid tokens of a valid frame (the only entries the model reads); checked
@@ -1063,15 +1086,19 @@ def run(
                     "nonfinite='skip' to skip such frames, or mask them with valid=False)"
                 )
             ok = False
-        out = model.step(X[t], valid=ok, token_mask=tm[t], regularizer=regularizer)
+        out = model._step(X[t], ok, tm[t], regularizer, raw_readout=raw_dev is not None)
         if chunk is not None:
             i = t % chunk.shape[1]
-            chunk[0, i], chunk[1, i] = out.readout, out.raw_readout
+            chunk[0, i] = out.readout
+            if raw_dev is not None:
+                chunk[1, i] = out.raw_readout
             if i == chunk.shape[1] - 1 or t == T - 1:
                 frames_done = slice(t - i, t + 1)
                 B = manifold.check_basis(chunk[:, : i + 1], "readout")
                 dev[frames_done] = manifold.dist_proj(B[0], U[frames_done], check=False)
-                raw_dev[frames_done] = manifold.dist_proj(B[1], U[frames_done], check=False)
+                if raw_dev is not None:
+                    raw_dev[frames_done] = manifold.dist_proj(B[1], U[frames_done],
+                                                              check=False)
         recon[t] = out.recon_error
         updated[t] = out.updated
         if keep_weights:

@@ -849,3 +849,25 @@ def test_prepare_stream_fills_defaults_from_frames_and_takes_overrides() -> None
     with pytest.raises(TypeError, match=r"model: expected a toy model"):
         prepare_stream(object(), fr)
     np.testing.assert_array_equal(model.state, before)
+
+
+@pytest.mark.parametrize("mode", ["tracker", "attention", "factorization"])
+def test_run_without_raw_deviations_changes_nothing_else(mode):
+    """keep_raw_deviations=False skips the raw read-out only: every other output is the
+    same bytes (the tracker's raw read-out is a QR of its own, left out then)."""
+    tr = make_trajectory("smooth", 9, 2, 40, rng=3, speed=0.05)
+    fr = frames(tr, 6, 0.1, rng=4)
+    kwargs = {"regularize_on": "basis"} if mode == "factorization" else {}
+    runs = []
+    for keep in (True, False):
+        model = make_model(mode, 9, 2, rng=5, **kwargs)
+        reg = SSR(window=4, affinity="projection", combine="projector") if (
+            mode == "factorization") else SSR(window=4)
+        runs.append(run(model, fr, regularizer=reg, keep_states=True, keep_readouts=True,
+                        keep_raw_deviations=keep))
+    full, lean = runs
+    assert lean.raw_deviations is None and full.raw_deviations.shape == (40,)
+    for name in ("deviations", "recon_errors", "updated", "states", "readouts", "final_state"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(full, name), err_msg=name)
+    for a, b in zip(lean.weights, full.weights, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -387,7 +387,7 @@ def run_cell(cell: MocapCell, frames: mocap.Frames | None = None
                                               regularize_on=REGULARIZERS[cell.reg].acts_on,
                                               rng=cell.seed)
         res = toy_recurrent.run(model, fr, regularizer=_regularizer(cell.reg, cell.window),
-                                keep_readouts=True)
+                                keep_readouts=True, keep_raw_deviations=False)
         readouts, dev, n_degenerate = res.readouts, np.asarray(res.deviations), res.n_degenerate
     shape = shape_errors(readouts, fr.truth, fr.params["shape_factors"])
     tail = slice(min(cell.burn, dev.size - 1), None)

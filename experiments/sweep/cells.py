@@ -220,7 +220,7 @@ def _closed_loop(cell: Cell, traj: trajectories.Trajectory, reg,
     model = sweep.law_cells.make_model(cell.loop, cell.n, cell.r, traj.truth[0], cell.seed,
                                        extras.get("gamma"), extras.get("temperature"))
     return toy_recurrent.run(model, fr, regularizer=reg, truth=traj.truth,
-                             keep_readouts=keep_readouts)
+                             keep_readouts=keep_readouts, keep_raw_deviations=False)
 
 
 @dataclass(frozen=True)

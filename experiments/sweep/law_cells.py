@@ -86,7 +86,7 @@ def step_response(loop: str, n: int, r: int, T: int, step: float, seed: int,
     Z = rng.standard_normal((T, TOKENS_PER_FRAME, r))
     tokens = np.einsum("tmr,tnr->tmn", Z, truth)
     res = toy_recurrent.run(make_model(loop, n, r, U0, seed, gamma), tokens, truth=truth,
-                            keep_readouts=True)
+                            keep_readouts=True, keep_raw_deviations=False)
     after = res.readouts[STEP_AT:]
     L = manifold.log(np.broadcast_to(U0, after.shape), after)
     return np.asarray(res.deviations), np.einsum("tij,ij->t", L, H) / step
