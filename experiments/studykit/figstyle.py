@@ -434,7 +434,9 @@ def save(fig: Figure, path: Path, dpi: int = DPI) -> None:
             if request is not None:
                 _figure_legend(fig, *request, renderer)
             asked = [ax for ax in fig.axes if hasattr(ax, "_figstyle_legend")]
-            for _ in range(3):  # placing a legend outside moves the panels: place again
+            if request is not None and not asked:
+                fig.draw_without_rendering()  # the layout with the figure legend in place
+            for _ in range(3 if asked else 0):  # placing a legend outside moves the panels
                 fig.draw_without_rendering()
                 for ax in asked:
                     handles, labels, kwargs = ax._figstyle_legend
