@@ -130,18 +130,25 @@ def weight_stats(weights: list, feed: str) -> dict[str, float]:
     """
     eff, unif, ident, lag = [], [], [], []
     slot_lags: list[float] = []  # lag carried by each state pushed so far
+    ages: dict[int, np.ndarray] = {}  # w - 1, ..., 0 per window size
     for c in weights:
         if c is None:
             continue
         c = np.asarray(c, dtype=np.float64)
         w = c.size
-        eff.append(1.0 / float(np.sum(c * c)))
-        unif.append(float(np.linalg.norm(c - 1.0 / w)))
-        e = np.zeros(w)
-        e[-1] = 1.0
-        ident.append(float(np.linalg.norm(c - e)))
+        # The Euclidean norms as numpy.linalg.norm computes them, sqrt(x . x), and
+        # c - e_w as c with 1 taken from its last entry (x - 0.0 is x): the same bits
+        # at a fraction of the calls, for each of the T rows of every cell.
+        eff.append(1.0 / float((c * c).sum()))
+        d = c - 1.0 / w
+        unif.append(math.sqrt(d.dot(d)))
+        d = c.copy()
+        d[-1] -= 1.0
+        ident.append(math.sqrt(d.dot(d)))
+        if w not in ages:
+            ages[w] = np.arange(w - 1, -1, -1)
         carried = np.array([*slot_lags[len(slot_lags) - (w - 1) :][: w - 1], 0.0])
-        L = float(np.sum(c * (np.arange(w - 1, -1, -1) + carried)))
+        L = float((c * (ages[w] + carried)).sum())
         lag.append(L)
         slot_lags.append(L if feed == "corrected" else 0.0)
     if not eff:
