@@ -459,7 +459,9 @@ class ToyTracker(_ToyModel):
 
 def _rms_norm(X: Array, eps: float) -> Array:
     """Row-wise RMS normalisation ``x / sqrt(mean(x^2) + eps)`` (scale only, [4]_)."""
-    return X / np.sqrt(np.mean(X * X, axis=-1, keepdims=True) + eps)
+    # The mean as numpy.mean computes it (the sum, then one division by the count),
+    # without its per-call dispatch: twice per step of an attention model.
+    return X / np.sqrt((X * X).sum(axis=-1, keepdims=True) / X.shape[-1] + eps)
 
 
 def _sigmoid(x: Array) -> Array:
@@ -576,7 +578,7 @@ class ToyAttention(_ToyModel):
     def logits(self, S: ArrayLike, F: ArrayLike) -> Array:
         """Cross-attention logits ``(S + P) F^T / (tau sqrt(D))``, shape (N, m)."""
         return (np.asarray(S) + self.P) @ np.asarray(F).T / (
-            self.temperature * np.sqrt(self.n)
+            self.temperature * math.sqrt(self.n)
         )
 
     def _interaction(self, S: Array, F: Array) -> tuple[Array, Array, Array]:
