@@ -1010,6 +1010,16 @@ def _ring_order(m: int, full: bool, p: int) -> Array:
     return order
 
 
+@functools.lru_cache(maxsize=4096)
+def _ring_positions(window: int, count: int, head: int) -> _RingPositions:
+    """The :class:`_RingPositions` of a push into a ring of ``window`` slots holding
+    ``count`` states whose next slot is ``head`` (shared: a step only reads it)."""
+    full = count == window
+    m = window if full else count + 1
+    others = tuple(sl for sl in (slice(0, head), slice(head + 1, m)) if sl.stop > sl.start)
+    return _RingPositions(head, m, full, _ring_order(m, full, head), others)
+
+
 class _RingPositions(NamedTuple):
     """Where a step's state goes in the ring and the window it makes (physical slots)."""
 
@@ -1017,7 +1027,7 @@ class _RingPositions(NamedTuple):
     m: int  # states in the window after the push
     full: bool  # the window was full before the push (the oldest state leaves)
     order: Array  # physical slots of the window, oldest first (the new state last)
-    others: list[slice]  # the slots of the other states, as at most two slices
+    others: tuple[slice, ...]  # the slots of the other states, as at most two slices
 
 
 class SSR(_Streaming):
@@ -1305,11 +1315,7 @@ class SSR(_Streaming):
 
     def _positions(self) -> _RingPositions:
         """Where the new state goes and the window it makes, in physical slots."""
-        p = self._head
-        full = self._count == self.window
-        m = self.window if full else self._count + 1
-        others = [sl for sl in (slice(0, p), slice(p + 1, m)) if sl.stop > sl.start]
-        return _RingPositions(p, m, full, self._order(m, full, p), others)
+        return _ring_positions(self.window, self._count, self._head)
 
     def _gram_row(self, pos: _RingPositions, x: Array) -> Array:
         """Phase 1: the inner products of ``x`` with the window and with itself.
@@ -1436,7 +1442,7 @@ class SSR(_Streaming):
         """A view of physical slot p of the buffer."""
         return self._buf[:, p] if self.granularity == "token" else self._buf[p]
 
-    def _inner(self, others: list[slice], y: Array, m: int, p: int) -> Array:
+    def _inner(self, others: tuple[slice, ...], y: Array, m: int, p: int) -> Array:
         """Row of inner products of ``y`` with buffered slots ``others`` and with itself."""
         buf = self._buf
         if self.affinity == "projection":
