@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._validation import check_positive, real_array
 from .frontier import kalman_gains
-from .manifold import align, check_basis, exp, log, orthonormalize, project_tangent, transport
+from .manifold import align, check_basis, log, orthonormalize, project_tangent, transport
 
 __all__ = ["DEFAULT_GATE", "GeodesicAlphaBeta"]
 
@@ -325,14 +325,13 @@ class GeodesicAlphaBeta:
             # geodesic from the first one, and the velocity that geodesic's own at its end.
             # Every argument below is valid by construction (x was checked on
             # admission, the rest are this filter's own outputs): no re-validation.
+            # (transport's return_point: the end point exp(U, L) from the same SVD of L.)
             L = log(self._U, x, check=False)
-            U_new = exp(self._U, L, check=False)
-            V_new = transport(self._U, L, L, check=False)
+            U_new, V_new = transport(self._U, L, L, check=False, return_point=True)
             weights = np.array([0.0, 1.0])
         else:
             # Step 1 of the recursion: predict along the velocity's geodesic.
-            P = exp(self._U, self._V, check=False)
-            V_P = transport(self._U, self._V, self._V, check=False)
+            P, V_P = transport(self._U, self._V, self._V, check=False, return_point=True)
             # Step 2: the innovation, and the gate's weight on it.
             E = log(P, x, check=False)
             innov = float(np.linalg.norm(E))
@@ -344,8 +343,7 @@ class GeodesicAlphaBeta:
             # Step 3: correct by a geodesic step; both V_P and E live at P, so their
             # combination is carried to the new estimate along the correction's geodesic.
             aE = self.alpha * E
-            U_new = exp(P, aE, check=False)
-            V_new = transport(P, aE, V_P + self.beta * E, check=False)
+            U_new, V_new = transport(P, aE, V_P + self.beta * E, check=False, return_point=True)
             a = self.alpha * w
             weights = np.array([1.0 - a, a])
         # Rounding leaves V_new horizontal to ~eps only; one projection keeps U^T V = 0 from

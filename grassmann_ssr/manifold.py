@@ -32,6 +32,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from typing import Literal, NamedTuple
@@ -775,6 +776,8 @@ def dist(
 
 
 def _check_tangent_shape(U: Array, H: Array, name: str) -> None:
+    if H.shape == U.shape:  # the common case, decided without the checks below
+        return
     if H.shape[-2:] != U.shape[-2:]:
         raise ValueError(
             f"{name}: expected shape (..., {U.shape[-2]}, {U.shape[-1]}), got {H.shape}"
@@ -854,6 +857,11 @@ def exp(U: ArrayLike, H: ArrayLike, *, check: bool = True) -> Array:
 def _exp(U: Array, H: Array) -> Array:
     """The exponential for a validated basis and tangent (see :func:`exp`)."""
     Q, s, Vt = np.linalg.svd(H, full_matrices=False)
+    return _exp_svd(U, Q, s, Vt)
+
+
+def _exp_svd(U: Array, Q: Array, s: Array, Vt: Array) -> Array:
+    """The exponential from the thin SVD ``H = Q diag(s) Vt`` of the tangent (see :func:`exp`)."""
     V = _mT(Vt)
     Y = (U @ V) * np.cos(s)[..., None, :] + Q * np.sin(s)[..., None, :]
     Y = Y @ Vt
@@ -912,8 +920,9 @@ def log(U1: ArrayLike, U2: ArrayLike, *, check: bool = True) -> Array:
     True
     """
     A, B = _basis_arg(U1, "U1", check), _basis_arg(U2, "U2", check)
-    _check_same_n(A, B, "U1", "U2")
-    _check_same_r(A, B, "U1", "U2")
+    if A.shape != B.shape:  # equal shapes have the same n and r, and broadcast
+        _check_same_n(A, B, "U1", "U2")
+        _check_same_r(A, B, "U1", "U2")
     return _log(A, B)
 
 
@@ -937,20 +946,44 @@ def _log(A: Array, B: Array) -> Array:
     # matrix. The trailing (small-angle) block is decoupled and given the
     # distinct diagonal 2, 3, ... (above every cosine), so eigh leaves it as is.
     large = sh**2 > 0.5
-    Bc = _mT(Rh) @ AtY @ Rh
-    both = large[..., :, None] & large[..., None, :]
-    filler = np.eye(r) * (2.0 + np.arange(r))
-    Bm = np.where(both, Bc, np.where(large[..., :, None] | large[..., None, :], 0.0, filler))
-    _, V = np.linalg.eigh(Bm)
+    if large.any():
+        Bc = _mT(Rh) @ AtY @ Rh
+        both = large[..., :, None] & large[..., None, :]
+        off = large[..., :, None] | large[..., None, :]
+        _, V = np.linalg.eigh(np.where(both, Bc, np.where(off, 0.0, _log_filler(r))))
+    else:
+        # No angle above pi/4: every matrix of the stack is the filler, whose eigenvectors
+        # are computed once (the same bits as eigh of each matrix here).
+        V = _log_filler_eigvecs(r)
     R = Rh @ V
     # Step 4b: each angle from its own sine and cosine along r_i.
     MR = M @ R
-    s = np.linalg.norm(MR, axis=-2)
+    s = np.sqrt(np.add.reduce(MR * MR, axis=-2))  # np.linalg.norm(MR, axis=-2), same bits
     c = np.einsum("...ji,...jk,...ki->...i", R, AtY, R)
     theta = np.arctan2(s, np.clip(c, 0.0, None))
     # theta / s -> 1 as s -> 0 (and then M r_i = 0, so the ratio's value is moot).
-    ratio = np.divide(theta, s, out=np.ones_like(theta), where=s > 0)
+    positive = s > 0
+    if positive.all():
+        ratio = theta / s
+    else:
+        ratio = np.divide(theta, s, out=np.ones_like(theta), where=positive)
     return (MR * ratio[..., None, :]) @ _mT(R)
+
+
+@functools.lru_cache(maxsize=64)
+def _log_filler(r: int) -> Array:
+    """The diagonal ``2, 3, ..., r + 1`` that decouples :func:`_log`'s small-angle block."""
+    filler = np.eye(r) * (2.0 + np.arange(r))
+    filler.flags.writeable = False
+    return filler
+
+
+@functools.lru_cache(maxsize=64)
+def _log_filler_eigvecs(r: int) -> Array:
+    """``eigh(_log_filler(r))``'s eigenvectors (read-only): :func:`_log` with no large angle."""
+    V = np.linalg.eigh(_log_filler(r))[1]
+    V.flags.writeable = False
+    return V
 
 
 def geodesic(U1: ArrayLike, U2: ArrayLike, t: ArrayLike) -> Array:
@@ -993,8 +1026,14 @@ def geodesic(U1: ArrayLike, U2: ArrayLike, t: ArrayLike) -> Array:
 
 
 def transport(
-    U: ArrayLike, H: ArrayLike, Delta: ArrayLike, t: ArrayLike = 1.0, *, check: bool = True
-) -> Array:
+    U: ArrayLike,
+    H: ArrayLike,
+    Delta: ArrayLike,
+    t: ArrayLike = 1.0,
+    *,
+    check: bool = True,
+    return_point: bool = False,
+) -> Array | tuple[Array, Array]:
     """Parallel transport of ``Delta`` along the geodesic ``s -> exp(U, s H)``, from 0 to ``t``.
 
     Parameters
@@ -1020,6 +1059,12 @@ def transport(
         after step). The contract is then the caller's; otherwise the result is
         unspecified (the inputs are still never modified). Shapes are checked
         either way, and the values are the same bits as with ``check=True``.
+    return_point : bool, optional
+        False (default): return the transported vectors. True: return the end
+        point too, ``(exp(U, t H), tau Delta)``, from the one SVD of ``H``
+        that both need (for ``t = 1`` the same bits as :func:`exp` of
+        ``(U, H)``; for another ``t`` it can differ from ``exp(U, t * H)``
+        in the last bits, since that takes the SVD of ``t H``).
 
     Returns
     -------
@@ -1028,7 +1073,8 @@ def transport(
         ``exp(U, t H)``: a horizontal (tangent) vector at the basis that
         :func:`exp` returns for ``exp(U, t H)`` (not at another basis of the
         same subspace: the horizontal representation depends on the basis).
-        float64.
+        float64. With ``return_point``, the pair ``(point, tau Delta)``, both
+        of that shape.
 
     Raises
     ------
@@ -1070,28 +1116,45 @@ def transport(
     array([[0.],
            [0.],
            [1.]])
+    >>> Y, T = transport(U, H, D, return_point=True)  # and the point it was carried to
+    >>> bool(np.array_equal(Y, exp(U, H)))
+    True
     """
     Ub = _basis_arg(U, "U", check)
     Hb, Db = _tangent_arg(Ub, H, "H", check), _tangent_arg(Ub, Delta, "Delta", check)
-    _check_same_n(Hb, Db, "H", "Delta")
+    if Hb.shape != Db.shape:  # equal shapes have the same n and broadcast
+        _check_same_n(Hb, Db, "H", "Delta")
+    if isinstance(t, float) and Ub.shape == Hb.shape == Db.shape:
+        # The common case (one float, stacks of one shape), decided without array checks.
+        if not math.isfinite(t):
+            raise ValueError("t: expected finite values, got NaN or Inf")
+        tt = np.broadcast_to(np.float64(t), Ub.shape[:-2])
+    else:
+        tt = _transport_parameter(t, Ub, Hb, Db)
+    W, s, Vt = np.linalg.svd(Hb, full_matrices=False)
+    st = s * np.asarray(tt)[..., None]
+    moved = _transport_svd(Ub, W, st, Vt, Db)
+    return (_exp_svd(Ub, W, st, Vt), moved) if return_point else moved
+
+
+def _transport_parameter(t: ArrayLike, U: Array, H: Array, Delta: Array) -> Array:
+    """``t`` checked finite and broadcast to the stack shape of the other arguments."""
     tt = np.asarray(t, dtype=np.float64)
     if not np.all(np.isfinite(tt)):
         raise ValueError("t: expected finite values, got NaN or Inf")
     try:
-        lead = np.broadcast_shapes(Ub.shape[:-2], Hb.shape[:-2], Db.shape[:-2], tt.shape)
+        lead = np.broadcast_shapes(U.shape[:-2], H.shape[:-2], Delta.shape[:-2], tt.shape)
     except ValueError:
         raise ValueError(
             f"t: expected a float or an array that broadcasts with the stack axes "
-            f"{np.broadcast_shapes(Ub.shape[:-2], Hb.shape[:-2], Db.shape[:-2])}, got shape "
+            f"{np.broadcast_shapes(U.shape[:-2], H.shape[:-2], Delta.shape[:-2])}, got shape "
             f"{tt.shape}"
         ) from None
-    return _transport(Ub, Hb, Db, np.broadcast_to(tt, lead))
+    return np.broadcast_to(tt, lead)
 
 
-def _transport(U: Array, H: Array, Delta: Array, t: Array) -> Array:
-    """The transport of validated arguments, ``t`` of the stack shape (see :func:`transport`)."""
-    W, s, Vt = np.linalg.svd(H, full_matrices=False)
-    st = s * np.asarray(t)[..., None]
+def _transport_svd(U: Array, W: Array, st: Array, Vt: Array, Delta: Array) -> Array:
+    """The transport from the thin SVD ``H = W diag(s) Vt``, ``st = s t`` (:func:`transport`)."""
     WtD = _mT(W) @ Delta
     # Columns of W with s = 0 (H of rank below r) are arbitrary, even not orthogonal to U;
     # their coefficients sin(0) and 2 sin^2(0) vanish exactly, so they add nothing.

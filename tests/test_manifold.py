@@ -1821,6 +1821,65 @@ def test_transport_bad_input_names_the_argument_and_mutates_nothing():
         np.testing.assert_array_equal(v, copies[k])
 
 
+def test_transport_return_point_is_the_exponential_from_the_same_svd():
+    # return_point gives the end point from transport's own SVD of H: at t = 1 the very bits
+    # of exp(U, H), at another t the point exp(U, t H) to rounding; the transport unchanged.
+    rng = np.random.default_rng(79)
+    Us = np.stack([haar_point(6, 2, rng) for _ in range(3)])
+    Hs = np.stack([tangent_with_norm(U, rng, 1.2) for U in Us])
+    Ds = np.stack([tangent_with_norm(U, rng, 0.7) for U in Us])
+    Y, T = M.transport(Us, Hs, Ds, return_point=True)
+    np.testing.assert_array_equal(Y, M.exp(Us, Hs))
+    np.testing.assert_array_equal(T, M.transport(Us, Hs, Ds))
+    Y0, T0 = M.transport(Us[0], Hs[0], Ds[0], return_point=True, check=False)
+    np.testing.assert_array_equal(Y0, M.exp(Us[0], Hs[0]))
+    np.testing.assert_array_equal(T0, M.transport(Us[0], Hs[0], Ds[0]))
+    ts = np.array([0.2, -1.0, 1.5])
+    for Y, T, U, H, D in (
+        (*M.transport(Us, Hs, Ds, ts, return_point=True), Us, Hs, Ds),  # one t per problem
+        (*M.transport(Us[0], Hs[0], Ds[0], ts, return_point=True),      # one t per transport
+         Us[[0, 0, 0]], Hs[[0, 0, 0]], Ds[[0, 0, 0]]),
+    ):
+        assert Y.shape == T.shape == (3, 6, 2)
+        np.testing.assert_array_equal(T, M.transport(U, H, D, ts))
+        for i in range(3):
+            assert_allclose(Y[i], exp_closed_form(U[i], ts[i] * H[i]), rtol=0, atol=1e-14)
+            assert np.abs(Y[i].T @ T[i]).max() <= 1e-14  # horizontal at the returned basis
+
+
+def test_transport_parameter_as_a_float_an_int_or_an_array_gives_the_same_bits():
+    # A Python float takes a shorter route through the checks than an array: the same values.
+    rng = np.random.default_rng(80)
+    U = haar_point(5, 2, rng)
+    H, D = tangent_with_norm(U, rng, 0.9), tangent_with_norm(U, rng, 0.4)
+    got = M.transport(U, H, D, 0.3)
+    for t in (np.float64(0.3), np.array(0.3), np.array([0.3])[0], np.full((), 0.3)):
+        np.testing.assert_array_equal(M.transport(U, H, D, t), got)
+    np.testing.assert_array_equal(M.transport(U, H, D, 1), M.transport(U, H, D))
+    Us = np.stack([U, U])
+    np.testing.assert_array_equal(M.transport(Us, H, D, 0.3), np.stack([got, got]))
+    for bad in (math.inf, -math.inf, math.nan, np.float64(np.nan)):
+        with pytest.raises(ValueError, match=r"^t: expected finite values, got NaN or Inf"):
+            M.transport(U, H, D, bad, check=False)
+
+
+def test_log_of_a_stack_mixing_small_and_large_angles_is_the_log_of_each():
+    # With no angle above pi/4 in the stack, log takes the eigenvectors of its filler
+    # matrix from a cache; otherwise it calls eigh: both routes give the same bits.
+    rng = np.random.default_rng(81)
+    Us = np.stack([haar_point(6, 3, rng) for _ in range(4)])
+    norms = (0.1, 1.2, 1e-9, 1.5)  # the spectral norm of H: angles below or above pi/4
+    Xs = np.stack([M.exp(U, tangent_with_norm(U, rng, a)) for U, a in zip(Us, norms, strict=True)])
+    got = M.log(Us, Xs)
+    for i in range(4):
+        np.testing.assert_array_equal(got[i], M.log(Us[i], Xs[i]))
+    small = [0, 2]
+    np.testing.assert_array_equal(M.log(Us[small], Xs[small]), got[small])
+    for i in range(4):  # and each is the logarithm
+        assert_allclose(M.exp(Us[i], got[i]) @ M.exp(Us[i], got[i]).T, Xs[i] @ Xs[i].T,
+                        rtol=0, atol=1e-13)
+
+
 def test_transport_names_stacks_of_directions_and_vectors_that_do_not_match():
     # The mutation run of issue 18 (transport's first): the stack axes of H and of Delta
     # count as well as U's, in the check of t and in the check of each other.
