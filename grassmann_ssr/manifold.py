@@ -857,13 +857,15 @@ def exp(U: ArrayLike, H: ArrayLike, *, check: bool = True) -> Array:
 def _exp(U: Array, H: Array) -> Array:
     """The exponential for a validated basis and tangent (see :func:`exp`)."""
     Q, s, Vt = np.linalg.svd(H, full_matrices=False)
-    return _exp_svd(U, Q, s, Vt)
+    return _exp_svd(U @ _mT(Vt), Q, np.cos(s), np.sin(s), Vt)
 
 
-def _exp_svd(U: Array, Q: Array, s: Array, Vt: Array) -> Array:
-    """The exponential from the thin SVD ``H = Q diag(s) Vt`` of the tangent (see :func:`exp`)."""
-    V = _mT(Vt)
-    Y = (U @ V) * np.cos(s)[..., None, :] + Q * np.sin(s)[..., None, :]
+def _exp_svd(UV: Array, Q: Array, cos_s: Array, sin_s: Array, Vt: Array) -> Array:
+    """The exponential from the thin SVD ``H = Q diag(s) Vt`` of the tangent (see :func:`exp`).
+
+    ``UV = U V``, ``cos_s = cos(s)``, ``sin_s = sin(s)``: :func:`transport` shares them.
+    """
+    Y = UV * cos_s[..., None, :] + Q * sin_s[..., None, :]
     Y = Y @ Vt
     # Re-orthonormalise by one polar step: it keeps the representative
     # (Y is orthonormal to first order) and removes rounding drift.
@@ -960,7 +962,10 @@ def _log(A: Array, B: Array) -> Array:
     MR = M @ R
     s = np.sqrt(np.add.reduce(MR * MR, axis=-2))  # np.linalg.norm(MR, axis=-2), same bits
     c = np.einsum("...ji,...jk,...ki->...i", R, AtY, R)
-    theta = np.arctan2(s, np.clip(c, 0.0, None))
+    # max(c, 0): rounding can make a cosine slightly negative at the cut locus. (np.maximum
+    # rather than np.clip, which calls it with more overhead; where the two could differ, at
+    # c = -0.0, s > 0 gives pi/2 either way and s = 0 takes the ratio 1 below.)
+    theta = np.arctan2(s, np.maximum(c, 0.0))
     # theta / s -> 1 as s -> 0 (and then M r_i = 0, so the ratio's value is moot).
     positive = s > 0
     if positive.all():
@@ -1125,16 +1130,18 @@ def transport(
     if Hb.shape != Db.shape:  # equal shapes have the same n and broadcast
         _check_same_n(Hb, Db, "H", "Delta")
     if isinstance(t, float) and Ub.shape == Hb.shape == Db.shape:
-        # The common case (one float, stacks of one shape), decided without array checks.
+        # The common case (one float, stacks of one shape), decided without array checks:
+        # s * t has the values of s times t broadcast over the stack.
         if not math.isfinite(t):
             raise ValueError("t: expected finite values, got NaN or Inf")
-        tt = np.broadcast_to(np.float64(t), Ub.shape[:-2])
+        scale: float | Array = t
     else:
-        tt = _transport_parameter(t, Ub, Hb, Db)
+        scale = _transport_parameter(t, Ub, Hb, Db)[..., None]
     W, s, Vt = np.linalg.svd(Hb, full_matrices=False)
-    st = s * np.asarray(tt)[..., None]
-    moved = _transport_svd(Ub, W, st, Vt, Db)
-    return (_exp_svd(Ub, W, st, Vt), moved) if return_point else moved
+    st = s * scale
+    UV, sin_st = Ub @ _mT(Vt), np.sin(st)
+    moved = _transport_svd(UV, W, st, sin_st, Db)
+    return (_exp_svd(UV, W, np.cos(st), sin_st, Vt), moved) if return_point else moved
 
 
 def _transport_parameter(t: ArrayLike, U: Array, H: Array, Delta: Array) -> Array:
@@ -1153,12 +1160,15 @@ def _transport_parameter(t: ArrayLike, U: Array, H: Array, Delta: Array) -> Arra
     return np.broadcast_to(tt, lead)
 
 
-def _transport_svd(U: Array, W: Array, st: Array, Vt: Array, Delta: Array) -> Array:
-    """The transport from the thin SVD ``H = W diag(s) Vt``, ``st = s t`` (:func:`transport`)."""
+def _transport_svd(UV: Array, W: Array, st: Array, sin_st: Array, Delta: Array) -> Array:
+    """The transport from the thin SVD ``H = W diag(s) V^T`` (see :func:`transport`).
+
+    ``UV = U V``, ``st = s t`` and ``sin_st = sin(st)``.
+    """
     WtD = _mT(W) @ Delta
     # Columns of W with s = 0 (H of rank below r) are arbitrary, even not orthogonal to U;
     # their coefficients sin(0) and 2 sin^2(0) vanish exactly, so they add nothing.
-    A = (U @ _mT(Vt)) * np.sin(st)[..., None, :] + W * (2.0 * np.sin(0.5 * st) ** 2)[..., None, :]
+    A = UV * sin_st[..., None, :] + W * (2.0 * np.sin(0.5 * st) ** 2)[..., None, :]
     return Delta - A @ WtD
 
 
