@@ -160,3 +160,50 @@ def test_a_velocity_cell_keeps_its_gains(tmp_path: Path) -> None:
     # Every placement and gate, at the best and the under-smoothed lam, each seed.
     assert len(ab) == len(velocity.VELOCITY) * 2 * 2
     assert all("gains" in c.keep and c.window == 1 for c in ab)
+
+
+def _digest(row: dict, arrays: dict) -> str:
+    import hashlib
+
+    h = hashlib.sha256(repr(row).encode())
+    for k in sorted(arrays):
+        h.update(k.encode() + arrays[k].tobytes())
+    return h.hexdigest()
+
+
+def test_the_velocity_cells_of_a_setting_run_the_model_alone_once(bend: str,
+                                                                  monkeypatch) -> None:
+    # The four velocity-aware cells of one setting share the model alone's run: in one
+    # process the model alone runs once for them, and every row and array is what the
+    # cell computes on its own (here: on a copy of its frames, which nothing shares).
+    from dataclasses import replace
+
+    def cell(reg: str, lam: float = 0.5) -> MocapCell:
+        return MocapCell("compare", "bend", bend, "outliers 5%", lam, reg, 1, 0, 20, 0,
+                         keep=("deviations", "gains"))
+
+    fr = realmotion.cells.cell_frames(cell("alphabeta"))
+    alone_runs = []
+    real_run = realmotion.cells.toy_recurrent.run
+
+    def counting_run(model, frames, regularizer=None, **kwargs):
+        result = real_run(model, frames, regularizer, **kwargs)
+        if regularizer is None:
+            alone_runs.append(result)
+        return result
+
+    monkeypatch.setattr(realmotion.cells.toy_recurrent, "run", counting_run)
+    regs = list(velocity.VELOCITY)
+    alone = [_digest(*run_cell(cell(reg), replace(fr))) for reg in regs]
+    assert len(alone_runs) == len(regs)  # each copy of the frames: its own run
+    alone_runs.clear()
+    shared = [_digest(*run_cell(cell(reg), fr)) for reg in regs]
+    assert shared == alone
+    assert len(alone_runs) == 1
+    # Another memory is another run; the first one's entry is still there afterwards.
+    run_cell(cell("alphabeta", lam=0.9), fr)
+    assert len(alone_runs) == 2
+    assert _digest(*run_cell(cell("alphabeta post hoc"), fr)) == alone[2]
+    assert len(alone_runs) == 2
+    # The shared read-outs are read-only: a cell cannot change another's input.
+    assert not any(r.readouts.flags.writeable or r.updated.flags.writeable for r in alone_runs)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -333,33 +334,72 @@ def _regularizer(reg: str, window: int) -> selfexpr.StreamingRegularizer | None:
 GAINS_LAYOUT = ("tracking_index", "alpha", "beta", "n_gated")
 
 
+class _Alone(NamedTuple):
+    """What a velocity cell takes from the model alone's run (arrays read-only)."""
+
+    frames: mocap.Frames  # held, so that its id is not reused while the entry is cached
+    readouts: np.ndarray  # (T, n, r)
+    updated: np.ndarray  # (T,) bool
+    start: int  # the first full-rank frame (velocity.full_rank_from)
+    index: float  # the tracking index read from the read-outs after the burn-in
+
+
+#: The model alone's runs of the last velocity cells in this process, by
+#: ``(id(frames), lam, seed, burn)``: the four velocity-aware regularizers of a setting run
+#: the same model alone first, and the plan lists them one after the other, so a worker
+#: that gets two of them runs it once. A hit is the same object that a miss would compute
+#: (the frames object itself is held in the entry and compared), so no row changes.
+_ALONE: OrderedDict[tuple[int, float, int, int], _Alone] = OrderedDict()
+#: Entries kept (least recently used dropped): one setting's run, with room to spare for
+#: cells that arrive out of order.
+_ALONE_ENTRIES = 4
+
+
+def _model_alone(cell: MocapCell, fr: mocap.Frames) -> _Alone:
+    """The model alone at the cell's memory over ``fr``: its read-outs and what they give."""
+    key = (id(fr), cell.lam, cell.seed, cell.burn)
+    hit = _ALONE.get(key)
+    if hit is not None and hit.frames is fr:
+        _ALONE.move_to_end(key)
+        return hit
+    alone = toy_recurrent.run(
+        toy_recurrent.ToyFactorization(fr.truth.shape[1], mocap.RANK, lam=cell.lam,
+                                       rng=cell.seed), fr,
+        keep_readouts=True, keep_states=True, keep_weights=False)
+    burn = max(min(cell.burn, len(alone.readouts) - velocity.MIN_FRAMES), 0)
+    index = velocity.tracking_index_from_stream(alone.readouts[burn:])
+    for a in (alone.readouts, alone.updated):
+        a.flags.writeable = False  # shared by the cells that hit this entry
+    entry = _Alone(fr, alone.readouts, alone.updated, velocity.full_rank_from(alone.states),
+                   index)
+    _ALONE[key] = entry
+    while len(_ALONE) > _ALONE_ENTRIES:
+        _ALONE.popitem(last=False)
+    return entry
+
+
 def _velocity_run(cell: MocapCell, fr: mocap.Frames, spec: VelocitySpec
                   ) -> tuple[toy_recurrent.RunResult | None, np.ndarray, np.ndarray, np.ndarray]:
     """The velocity-aware filter's run: ``(result of the fed-back run or None, read-outs,
     deviations, gains)``.
 
-    The model alone runs first at the cell's memory: its read-outs after the burn-in give
-    the tracking index (no truth), and post hoc they are what the filter smooths.
+    The model alone runs first at the cell's memory (:func:`_model_alone`, shared by the
+    velocity cells of a setting): its read-outs after the burn-in give the tracking index
+    (no truth), and post hoc they are what the filter smooths.
     """
-    P = fr.truth.shape[1]
-    alone = toy_recurrent.run(
-        toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam, rng=cell.seed), fr,
-        keep_readouts=True, keep_states=spec.placement == "post hoc", keep_weights=False)
-    burn = max(min(cell.burn, len(alone.readouts) - velocity.MIN_FRAMES), 0)
-    index = velocity.tracking_index_from_stream(alone.readouts[burn:])
-    filt = spec.build(index)
+    alone = _model_alone(cell, fr)
+    filt = spec.build(alone.index)
     if spec.placement == "post hoc":
-        start = velocity.full_rank_from(alone.states)
-        readouts = velocity.post_hoc(alone.readouts, alone.updated, start, filt)
+        readouts = velocity.post_hoc(alone.readouts, alone.updated, alone.start, filt)
         dev = manifold.dist_proj(readouts, fr.truth)
         res = None
     else:
-        model = toy_recurrent.ToyFactorization(P, mocap.RANK, lam=cell.lam,
+        model = toy_recurrent.ToyFactorization(fr.truth.shape[1], mocap.RANK, lam=cell.lam,
                                               regularize_on="basis", rng=cell.seed)
         res = toy_recurrent.run(model, fr, regularizer=filt, keep_readouts=True,
                                 keep_weights=False)
         readouts, dev = res.readouts, np.asarray(res.deviations)
-    gains = np.array([index, filt.alpha, filt.beta, filt.n_gated], dtype=np.float64)
+    gains = np.array([alone.index, filt.alpha, filt.beta, filt.n_gated], dtype=np.float64)
     return res, readouts, dev, gains
 
 
