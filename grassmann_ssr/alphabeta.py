@@ -334,7 +334,8 @@ class GeodesicAlphaBeta:
             P, V_P = transport(self._U, self._V, self._V, check=False, return_point=True)
             # Step 2: the innovation, and the gate's weight on it.
             E = log(P, x, check=False)
-            innov = float(np.linalg.norm(E))
+            e = E.ravel()
+            innov = math.sqrt(float(e.dot(e)))  # ||E||_F as np.linalg.norm takes it, same bits
             w = 1.0
             if self.gate is not None:
                 w, scale_sq, n_innov = self._gate(innov, scale_sq, n_innov)
