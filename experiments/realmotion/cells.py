@@ -362,9 +362,12 @@ def _model_alone(cell: MocapCell, fr: mocap.Frames) -> _Alone:
     if hit is not None and hit.frames is fr:
         _ALONE.move_to_end(key)
         return hit
+    # The views and masks without the truth: nothing here reads it (the tracking index is
+    # the stream's), and the run then skips the deviations no velocity cell uses.
     alone = toy_recurrent.run(
         toy_recurrent.ToyFactorization(fr.truth.shape[1], mocap.RANK, lam=cell.lam,
-                                       rng=cell.seed), fr,
+                                       rng=cell.seed), fr.tokens,
+        valid=fr.valid, token_mask=fr.token_mask,
         keep_readouts=True, keep_states=True, keep_weights=False)
     burn = max(min(cell.burn, len(alone.readouts) - velocity.MIN_FRAMES), 0)
     index = velocity.tracking_index_from_stream(alone.readouts[burn:])
