@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dgemm as _blas_dgemm
 
-from ._lapack import qr_thin, svd_thin
+from ._lapack import qr_thin, singular_values, svd_thin
 from ._validation import as_generator, check_dims, check_int, check_positive, choice, eye
 
 __all__ = [
@@ -275,8 +275,25 @@ def _check_same_r(U1: Array, U2: Array, name1: str, name2: str) -> None:
         )
 
 
-def _mT(A: Array) -> Array:
-    return np.swapaxes(A, -1, -2)
+if hasattr(np.ndarray, "mT"):  # numpy >= 2: the same view as swapaxes, a cheaper call
+
+    def _mT(A: Array) -> Array:
+        return A.mT
+
+else:  # pragma: no cover - numpy 1.x
+
+    def _mT(A: Array) -> Array:
+        return np.swapaxes(A, -1, -2)
+
+
+def _thin_svd(A: Array) -> tuple[Array, Array, Array]:
+    """``numpy.linalg.svd(A, full_matrices=False)``; LAPACK directly for one matrix."""
+    return svd_thin(A) if A.ndim == 2 else np.linalg.svd(A, full_matrices=False)
+
+
+def _singular_values(A: Array) -> Array:
+    """``numpy.linalg.svd(A, compute_uv=False)``; LAPACK directly for one matrix."""
+    return singular_values(A) if A.ndim == 2 else np.linalg.svd(A, compute_uv=False)
 
 
 # ---------------------------------------------------------------------------
@@ -418,7 +435,7 @@ def align(X: ArrayLike, target: ArrayLike) -> Array:
         raise ValueError(f"X, target: expected the same shape, got {A.shape} and {B.shape}")
     M = _mT(A) @ B
     # One (r, r) matrix (a streaming step's case): LAPACK directly; thin = full here.
-    u, _, vt = svd_thin(M) if M.ndim == 2 else np.linalg.svd(M)
+    u, _, vt = _thin_svd(M)  # (r, r): thin is full
     return A @ (u @ vt)
 
 
@@ -556,14 +573,14 @@ def _cos_sin(U1: Array, U2: Array) -> tuple[Array, Array]:
     else:
         X, Y = U2, U1
     XtY = _mT(X) @ Y
-    cos = np.linalg.svd(XtY, compute_uv=False)  # descending
+    cos = _singular_values(XtY)  # descending
     # Step 2 of Knyazev-Argentati: the residual of Y after projection onto X;
     # its singular values are the sines, accurate in an absolute sense.
     R = Y - X @ XtY
     # A second projection ("twice is enough") removes the rounding error of the
     # first that lies in span(X): it brings zero angles from ~2e-15 to ~2e-16.
     R = R - X @ (_mT(X) @ R)
-    sin = np.linalg.svd(R, compute_uv=False)[..., ::-1]  # ascending
+    sin = _singular_values(R)[..., ::-1]  # ascending
     return np.clip(cos, 0.0, 1.0), np.clip(sin, 0.0, 1.0)
 
 
@@ -877,7 +894,7 @@ def exp(U: ArrayLike, H: ArrayLike, *, check: bool = True) -> Array:
 
 def _exp(U: Array, H: Array) -> Array:
     """The exponential for a validated basis and tangent (see :func:`exp`)."""
-    Q, s, Vt = np.linalg.svd(H, full_matrices=False)
+    Q, s, Vt = _thin_svd(H)
     return _exp_svd(U @ _mT(Vt), Q, np.cos(s), np.sin(s), Vt)
 
 
@@ -890,7 +907,7 @@ def _exp_svd(UV: Array, Q: Array, cos_s: Array, sin_s: Array, Vt: Array) -> Arra
     Y = Y @ Vt
     # Re-orthonormalise by one polar step: it keeps the representative
     # (Y is orthonormal to first order) and removes rounding drift.
-    W, _, Zt = np.linalg.svd(Y, full_matrices=False)
+    W, _, Zt = _thin_svd(Y)
     return W @ Zt
 
 
@@ -954,7 +971,7 @@ def _log(A: Array, B: Array) -> Array:
     r = A.shape[-1]
     # Step 1-2: Procrustes-align the representative of span(U2) to U1; then
     # U1^T Y is symmetric positive semidefinite with eigenvalues cos(theta).
-    Qt, _, Rtt = np.linalg.svd(_mT(B) @ A)
+    Qt, _, Rtt = _thin_svd(_mT(B) @ A)  # square: thin is full
     Y = B @ (Qt @ Rtt)
     AtY = _mT(A) @ Y
     AtY = 0.5 * (AtY + _mT(AtY))  # symmetric up to rounding; make it exactly so
@@ -962,7 +979,7 @@ def _log(A: Array, B: Array) -> Array:
     # that rounding left along span(U1) does not pollute the small sines.
     M = Y - A @ AtY
     M = M - A @ (_mT(A) @ M)
-    _, sh, Rht = np.linalg.svd(M, full_matrices=False)  # sh descending
+    _, sh, Rht = _thin_svd(M)  # sh descending
     Rh = _mT(Rht)
     # Step 4a: on the leading block of angles above pi/4 (sin^2 > 1/2),
     # rotate the right vectors to the eigenvectors of the compressed cosine
@@ -1158,7 +1175,7 @@ def transport(
         scale: float | Array = t
     else:
         scale = _transport_parameter(t, Ub, Hb, Db)[..., None]
-    W, s, Vt = np.linalg.svd(Hb, full_matrices=False)
+    W, s, Vt = _thin_svd(Hb)
     st = s * scale
     UV, sin_st = Ub @ _mT(Vt), np.sin(st)
     moved = _transport_svd(UV, W, st, sin_st, Db)
