@@ -396,7 +396,7 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
     alphas = (float(exponent),) if exponent is not None else _ALPHAS
     betas = np.asarray(_BETAS)
     V = _basis(L, alphas, _BETAS)                           # (A, B, L)
-    E = 2.0 * (1.0 - betas[:, None] ** lags[None, :])        # (B, L)
+    E = _error_basis(lags.tobytes())                         # (B, L)
     res, a, c = _nnls2(V * w, (E * w)[None, :, :], y)
     # The errors alone (truth part 0): the one-column fits of every memory.
     ew = E * w
@@ -412,9 +412,7 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
     for _ in range(_ROUNDS if exponent is None else _ROUNDS + 1):
         ag = np.linspace(a_lo, a_hi, _POINTS) if exponent is None else np.array([al])
         bg = np.linspace(b_lo, b_hi, _POINTS)
-        Vg = np.stack([memory_variogram(
-            lags.astype(np.intp), float(b), _power_grid(ag, L + 1 + _depth(float(b))))
-            for b in bg], axis=1)                            # (A, B, L)
+        Vg = _refined_basis(lags, ag, bg)                    # (A, B, L)
         Eg = 2.0 * (1.0 - bg[:, None] ** lags[None, :])
         r2, a2, c2 = _nnls2(Vg * w, (Eg * w)[None, :, :], y)
         ii, jj = np.unravel_index(int(np.argmin(r2)), r2.shape)
@@ -431,6 +429,50 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
 
 
 def _power_grid(alphas: Array, m: int) -> Array:
+    """``l^alpha`` on ``l = 0 .. m - 1`` (0 at ``l = 0``), one row per exponent."""
     grid = np.arange(m, dtype=np.float64)[None, :] ** np.asarray(alphas)[:, None]
     grid[:, 0] = 0.0
     return grid
+
+
+@functools.lru_cache(maxsize=8)
+def _error_basis(lags_bytes: bytes) -> Array:
+    """``2 (1 - beta^l)`` for the memories of the coarse grid, ``(len(_BETAS), L)``, at the
+    float64 lags whose bytes are given (the same for every fit of a diagnosis: kept)."""
+    lags = np.frombuffer(lags_bytes, dtype=np.float64)
+    out = 2.0 * (1.0 - np.asarray(_BETAS)[:, None] ** lags[None, :])
+    out.flags.writeable = False
+    return out
+
+
+# The refinement's columns, kept across fits: a bootstrap's replicates often land on the
+# same grid points (keys: the lags' bytes, the memory, the exponents; values: read-only
+# (A, L) arrays). Cleared when full: at most about 30 MB.
+_COLUMNS: dict[tuple[bytes, float, tuple[float, ...]], Array] = {}
+_COLUMNS_MAX = 4096
+
+
+def _refined_basis(lags: Array, alphas: Array, betas: Array) -> Array:
+    """``V[alpha, beta, l - 1]`` at ``lags`` for a refinement grid of exponents and memories.
+
+    Each column is :func:`memory_variogram` of the unit-scale power truths of
+    ``alphas`` (:func:`_power_grid`) through one memory, computed once per
+    ``(lags, beta, alphas)`` and kept. The powers are taken once, for the
+    longest memory missing: a shorter one reads the first columns of the same
+    powers, the same numbers as powers taken to its own length.
+    """
+    akey = tuple(float(a) for a in alphas)
+    lkey = lags.tobytes()
+    keys = [(lkey, float(b), akey) for b in betas]
+    missing = [k for k in dict.fromkeys(keys) if k not in _COLUMNS]
+    if len(_COLUMNS) + len(missing) > _COLUMNS_MAX:
+        _COLUMNS.clear()
+        missing = list(dict.fromkeys(keys))
+    if missing:
+        lg = lags.astype(np.intp)
+        grid = _power_grid(np.asarray(akey), lags.size + 1 + max(_depth(k[1]) for k in missing))
+        for k in missing:
+            col = memory_variogram(lg, k[1], grid)
+            col.flags.writeable = False
+            _COLUMNS[k] = col
+    return np.stack([_COLUMNS[k] for k in keys], axis=1)

@@ -307,3 +307,26 @@ def test_fit_stream_separates_a_random_walk_from_a_memory():
     assert fit.exponent == pytest.approx(1.0, abs=2e-3)
     assert fit.memory == pytest.approx(beta, abs=1e-3)
     assert fit.error_variance == pytest.approx(c, rel=1e-2)
+
+
+def test_the_refinement_basis_is_the_memory_variogram_of_each_grid_point(monkeypatch):
+    # fit_stream's refinement reads its columns from a cache (_refined_basis), with the powers
+    # of the exponents taken once for the longest memory: the same bits as memory_variogram
+    # of each memory's own power grid, on a first call and on a call served from the cache.
+    from grassmann_ssr import variogram as vg
+
+    rng = np.random.default_rng(7)
+    for max_lag, n_alphas in ((64, 13), (9, 1), (20, 13)):
+        lags = np.arange(1.0, max_lag + 1)
+        lo, hi = np.sort(rng.uniform(0.25, 2.0, 2))
+        alphas = np.linspace(lo, hi, n_alphas)
+        betas = np.concatenate([[0.0], np.sort(rng.uniform(0.0, 0.99, 12))])
+        want = np.stack([memory_variogram(lags.astype(np.intp), float(b), vg._power_grid(
+            alphas, max_lag + 1 + vg._depth(float(b)))) for b in betas], axis=1)
+        vg._COLUMNS.clear()
+        for limit in (4096, 4096, 20):  # computed, from the cache, after the cache is full
+            monkeypatch.setattr(vg, "_COLUMNS_MAX", limit)
+            got = vg._refined_basis(lags, alphas, betas)
+            assert got.shape == (n_alphas, betas.size, max_lag)
+            assert got.tobytes() == want.tobytes()
+            assert len(vg._COLUMNS) <= max(limit, betas.size)
