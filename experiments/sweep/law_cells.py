@@ -150,14 +150,19 @@ def diagnostic_run(traj: trajectories.Trajectory, loop: str, seed: int,
     dev = manifold.dist_proj(stream, traj.truth)
     d = theory.diagnose(stream[burn:], n_boot=DIAG_BOOT, rng=seed)
     diagnosis = diagnosis_array(d, DIAGNOSIS_LAYOUT, tangent_dim=traj.r * (traj.n - traj.r))
+    posthoc = posthoc_ratios(stream, traj.truth, windows, burn)
     at_pred = np.full(len(FEEDS), np.nan)
+    grid = [int(k) for k in windows]
     for i, feed in enumerate(FEEDS):
         k = d.best_window[feed]
-        if math.isfinite(k):
-            at_pred[i] = posthoc_ratios(stream, traj.truth, [int(k)], burn, (feed,))[0, 0]
+        if not math.isfinite(k):
+            continue
+        # A predicted window on the grid was measured there (the same run, the same bits).
+        at_pred[i] = (posthoc[i, grid.index(int(k))] if int(k) in grid else
+                      posthoc_ratios(stream, traj.truth, [int(k)], burn, (feed,))[0, 0])
     arrays = {
         "diagnosis": diagnosis,
-        "posthoc": posthoc_ratios(stream, traj.truth, windows, burn),
+        "posthoc": posthoc,
         "posthoc_windows": np.asarray(windows, dtype=np.float64),
         "posthoc_at_prediction": at_pred,
     }
