@@ -1272,11 +1272,14 @@ def _raw_cascade_noise_gains(beta: float, kmax: int) -> Array:
 
 
 @functools.lru_cache(maxsize=256)
-def _corrected_taps(k: int) -> Array:
-    """The corrected feed's impulse response (the same for every stream: kept)."""
+def _corrected_taps(k: int) -> tuple[Array, Array]:
+    """The corrected feed's impulse response and its autocorrelation (the same for every
+    stream: kept)."""
     taps = ssr_filter(k, "corrected").taps()
+    auto = _vg.autocorrelation(taps)
     taps.flags.writeable = False
-    return taps
+    auto.flags.writeable = False
+    return taps, auto
 
 
 def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = True) -> dict:
@@ -1313,11 +1316,11 @@ def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = 
     best_k, best = 1, base
     for k in range(2, _DIAG_MAX_WINDOW + 1):
         try:
-            taps = _corrected_taps(k)
+            taps, auto = _corrected_taps(k)
         except ValueError:  # its impulse response outlasts any stream: not determined
             best_k = -1
             break
-        lag_term = _vg.memory_bias(taps, beta, truth)
+        lag_term = _vg.memory_bias(taps, beta, truth, f_autocorrelation=auto)
         if lag_term > best:
             break
         value = lag_term + noise * total_filter(k, feed="corrected", memory=beta).noise_gain

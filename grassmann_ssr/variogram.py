@@ -22,8 +22,9 @@ PowerVariogram
     ``gamma_u(l) = a l^alpha``, the truth model of the diagnostic.
 check_truth
     A truth as this module takes it: a speed (a geodesic) or a variogram.
-taps_bias
-    The lag cost of a filter given by its taps, for any truth variogram.
+taps_bias, autocorrelation
+    The lag cost of a filter given by its taps, for any truth variogram, and
+    the taps' autocorrelation it is computed with.
 memory_sums, memory_bias, memory_variogram
     The same after an exponential memory, in closed recursions (no
     truncated double sums), and the stream variogram that memory makes.
@@ -47,6 +48,7 @@ __all__ = [
     "EXPONENT_RANGE",
     "PowerVariogram",
     "StreamFit",
+    "autocorrelation",
     "check_truth",
     "fit_stream",
     "memory_bias",
@@ -179,9 +181,34 @@ def taps_bias(taps: ArrayLike, truth: Truth) -> float:
     g = np.asarray(taps, dtype=np.float64).reshape(-1)
     lags = np.arange(g.size, dtype=np.float64)
     gam = np.asarray(truth(lags), dtype=np.float64)
-    auto = signal.fftconvolve(g, g[::-1])[g.size - 1:] if g.size > 64 else np.correlate(
-        g, g, "full")[g.size - 1:]
+    auto = autocorrelation(g)
     return float(g[1:] @ gam[1:] - auto[1:] @ gam[1:])
+
+
+def autocorrelation(taps: ArrayLike) -> Array:
+    r"""``R_g(d) = sum_j g_j g_(j+d)`` for ``d = 0 .. N - 1``: the taps' autocorrelation.
+
+    By FFT for more than 64 taps, directly otherwise (:func:`taps_bias` and
+    :func:`memory_bias` use it).
+
+    Parameters
+    ----------
+    taps : array_like, shape (N,)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+
+    Examples
+    --------
+    >>> autocorrelation([0.5, 0.25, 0.25])
+    array([0.375 , 0.1875, 0.125 ])
+    """
+    g = np.asarray(taps, dtype=np.float64).reshape(-1)
+    n = g.size
+    if n > 64:
+        return signal.fftconvolve(g, g[::-1])[n - 1:]
+    return np.correlate(g, g, "full")[n - 1:]
 
 
 def _depth(beta: float) -> int:
@@ -222,7 +249,8 @@ def _grid(truth: Truth | Array, n: int, beta: float) -> Array:
     return truth[..., :m]
 
 
-def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth) -> float:
+def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth, *,
+                f_autocorrelation: Array | None = None) -> float:
     r"""The lag cost of a filter ``f`` applied after an exponential memory ``beta``.
 
     ``g = f * h`` with ``h_m = (1 - beta) beta^m``; by Proposition T15, with
@@ -234,6 +262,8 @@ def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth) -> float:
               \Gamma_2(|a|),
 
     with no truncated impulse response of the memory (:func:`memory_sums`).
+    ``f_autocorrelation``, when given, is ``R_f`` as :func:`autocorrelation`
+    returns it (a caller that applies one filter again and again keeps it).
 
     Examples
     --------
@@ -247,8 +277,7 @@ def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth) -> float:
     s1, s2 = memory_sums(_grid(truth, n, beta), beta, n)
     g1 = (1.0 - beta) * s1
     g2 = (1.0 - beta) / (1.0 + beta) * (s1 + s2)
-    auto = signal.fftconvolve(f, f[::-1])[n - 1:] if n > 64 else np.correlate(
-        f, f, "full")[n - 1:]
+    auto = autocorrelation(f) if f_autocorrelation is None else f_autocorrelation
     return float(f @ g1 - 0.5 * auto[0] * g2[0] - auto[1:] @ g2[1:])
 
 

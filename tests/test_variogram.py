@@ -330,3 +330,18 @@ def test_the_refinement_basis_is_the_memory_variogram_of_each_grid_point(monkeyp
             assert got.shape == (n_alphas, betas.size, max_lag)
             assert got.tobytes() == want.tobytes()
             assert len(vg._COLUMNS) <= max(limit, betas.size)
+
+
+@given(st.integers(1, 200), st.integers(0, 2**32 - 1))
+def test_autocorrelation_is_the_lagged_sum_of_products(n, seed):
+    # variogram.autocorrelation (by FFT above 64 taps) against the sum as written, and
+    # memory_bias given it is memory_bias computing it.
+    from grassmann_ssr.variogram import autocorrelation
+
+    g = np.random.default_rng(seed).standard_normal(n)
+    want = np.array([g[: n - d] @ g[d:] for d in range(n)])
+    got = autocorrelation(g)
+    assert got.shape == (n,)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * float(g @ g))
+    truth = PowerVariogram(1e-4, 1.3)
+    assert memory_bias(g, 0.6, truth, f_autocorrelation=got) == memory_bias(g, 0.6, truth)
