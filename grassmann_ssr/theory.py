@@ -28,11 +28,11 @@ lag_cost, PowerVariogram
     What a filter's lag costs on a truth that is not a geodesic: a linear
     functional of the truth's variogram (T15, :mod:`grassmann_ssr.variogram`).
     Every law above that takes a ``speed`` also takes such a variogram.
-diagnose, Diagnosis, diagnose_distances, block_bootstrap_indices
+diagnose, Diagnosis, diagnose_distances, stream_distances, block_bootstrap_indices
     The truth's variogram, the noise and the memory from a state stream
     alone, and the predicted effect of SSR on it (T7, T8, T15 to T17); the
     same from lagged squared distances computed elsewhere (a stream too large
-    for memory), and the moving-block bootstrap it uses.
+    for memory) or once for several fits, and the moving-block bootstrap it uses.
 
 References
 ----------
@@ -47,7 +47,7 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -74,6 +74,7 @@ __all__ = [
     "Diagnosis",
     "Filter",
     "PowerVariogram",
+    "StreamDistances",
     "block_bootstrap_indices",
     "cascade_raw_noise_gain",
     "diagnose",
@@ -90,6 +91,7 @@ __all__ = [
     "predicted_msd",
     "predicted_ratio",
     "ssr_filter",
+    "stream_distances",
     "total_filter",
 ]
 
@@ -1424,20 +1426,84 @@ def diagnose(
     >>> d.best_window["raw"], round(d.ratio["raw"], 2)    # optimal_window(0.01, 0.002, 16, 2)
     (12, 0.13)
     """
-    X, metric = _stream(states, metric)
-    T = X.shape[0]
-    max_lag = min(64, T // 4) if max_lag is None else check_int(max_lag, "max_lag")
-    _check_lags(max_lag, T)
+    X, metric, max_lag = _stream_and_lags(states, metric, max_lag)
     # The options are checked before the distances, the costly part, are computed.
     n_boot = check_int(n_boot, "n_boot", 0)
     block = None if block is None else check_int(block, "block", 1)
     g = as_generator(rng)
     if exponent is not None:
         exponent = PowerVariogram(1.0, exponent).exponent
-    s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
-    return diagnose_distances(_sq_distances(X, max_lag, metric), metric=metric,
-                              coordinates=s, n_boot=n_boot, block=block, rng=g,
+    dist = _distances(X, metric, max_lag)
+    return diagnose_distances(dist.sq_distances, metric=dist.metric,
+                              coordinates=dist.coordinates, n_boot=n_boot, block=block, rng=g,
                               exponent=exponent)
+
+
+class StreamDistances(NamedTuple):
+    """A stream's lagged squared distances, as :func:`diagnose` measures them."""
+
+    #: ``D[l - 1, t] = d(S_t, S_(t+l))^2``, shape ``(max_lag, T - max_lag)``.
+    sq_distances: Array
+    #: ``"projection"`` or ``"frobenius"``.
+    metric: str
+    #: ``s = r (n - r)`` for a stream of bases of G(n, r), None for other states.
+    coordinates: int | None
+
+
+def stream_distances(states: Any, *, max_lag: int | None = None,
+                     metric: str = "auto") -> StreamDistances:
+    """The lagged squared distances :func:`diagnose` fits, for several fits of one stream.
+
+    ``diagnose(states, max_lag=..., metric=..., **options)`` is
+    ``diagnose_distances(D.sq_distances, metric=D.metric, coordinates=D.coordinates,
+    **options)`` with ``D = stream_distances(states, max_lag=..., metric=...)``,
+    the same bits: the distances, the costly part, are measured once for fits
+    that differ in their options (e.g. ``exponent``).
+
+    Parameters
+    ----------
+    states, max_lag, metric
+        As in :func:`diagnose`.
+
+    Returns
+    -------
+    StreamDistances
+        ``(sq_distances, metric, coordinates)``.
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`diagnose` for ``states``, ``max_lag`` and ``metric``.
+
+    Examples
+    --------
+    >>> from grassmann_ssr import trajectories
+    >>> tr = trajectories.make_trajectory("smooth", 16, 2, 600, rng=0, speed=0.002,
+    ...                                   drift=[trajectories.IIDNoise(0.01)])
+    >>> D = stream_distances(tr.observed)
+    >>> D.sq_distances.shape, D.metric, D.coordinates
+    ((64, 536), 'projection', 28)
+    >>> geo = diagnose_distances(D.sq_distances, metric=D.metric, coordinates=D.coordinates,
+    ...                          n_boot=0, exponent=2.0)
+    >>> geo.speed == diagnose(tr.observed, n_boot=0, exponent=2.0).speed
+    True
+    """
+    return _distances(*_stream_and_lags(states, metric, max_lag))
+
+
+def _stream_and_lags(states: Any, metric: str, max_lag: int | None) -> tuple[Array, str, int]:
+    """The validated stream, its metric and its largest lag (default ``min(64, T // 4)``)."""
+    X, metric = _stream(states, metric)
+    T = X.shape[0]
+    max_lag = min(64, T // 4) if max_lag is None else check_int(max_lag, "max_lag")
+    _check_lags(max_lag, T)
+    return X, metric, max_lag
+
+
+def _distances(X: Array, metric: str, max_lag: int) -> StreamDistances:
+    """:class:`StreamDistances` of a validated stream (:func:`_stream`)."""
+    s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
+    return StreamDistances(_sq_distances(X, max_lag, metric), metric, s)
 
 
 def _check_lags(max_lag: int, T: int) -> None:

@@ -649,6 +649,35 @@ def test_window_checks_name_the_argument_k():
             call(True)
 
 
+def test_stream_distances_are_those_diagnose_fits():
+    # stream_distances gives the distances diagnose measures, bit for bit, and
+    # diagnose_distances on them is diagnose, for both metrics and a fixed exponent.
+    from grassmann_ssr.theory import diagnose_distances, stream_distances
+
+    X, _ = _exp_stream(4, 300, 8, 2, 0.01, 0.002, 0.4)
+    max_lag, m = 12, 300 - 12
+    by_hand = np.array([[2.0 - np.sum((X[t].T @ X[t + lag]) ** 2) for t in range(m)]
+                        for lag in range(1, max_lag + 1)])
+    for metric, coordinates in (("auto", 2 * 6), ("frobenius", None)):
+        D = stream_distances(X, max_lag=max_lag, metric=metric)
+        assert D.sq_distances.shape == (max_lag, m) and D.coordinates == coordinates
+        assert D.metric == ("projection" if metric == "auto" else "frobenius")
+        if D.metric == "projection":
+            np.testing.assert_allclose(D.sq_distances, by_hand, rtol=1e-9, atol=1e-15)
+        for exponent in (None, 2.0):
+            want = diagnose(X, max_lag=max_lag, metric=metric, n_boot=10, rng=2,
+                            exponent=exponent)
+            got = diagnose_distances(D.sq_distances, metric=D.metric,
+                                     coordinates=D.coordinates, n_boot=10, rng=2,
+                                     exponent=exponent)
+            assert repr(got) == repr(want)
+    assert stream_distances(X).sq_distances.shape == (64, 300 - 64)  # min(64, T // 4)
+    with pytest.raises(ValueError, match=r"^max_lag: expected at least 4 lags, got 3"):
+        stream_distances(X, max_lag=3)
+    with pytest.raises(ValueError, match=r"^metric: "):
+        stream_distances(X, metric="cosine")
+
+
 def test_diagnose_distances_is_diagnose_from_distances_computed_by_hand():
     # The distances of a stream of bases, by an explicit placement over lags and times (r minus
     # the squared Frobenius norm of A^T B): the fit and bootstrap give diagnose's result.
