@@ -676,6 +676,40 @@ def test_posthoc_projection_is_the_streaming_grassmann_ssr() -> None:
         assert np.max(manifold.dist_proj(got[k], want)) < 1e-8, k
 
 
+def test_truth_variogram_is_the_mean_squared_distance_at_each_lag() -> None:
+    # The truth's variogram by principal angles: dist_proj^2 is the sum of sin^2.
+    from grassmann_ssr import manifold
+
+    rng = np.random.default_rng(5)
+    U0 = manifold.random_point(41, 3, rng=rng)
+    truth = np.stack([manifold.exp(U0, manifold.random_tangent(U0, rng=rng, scale=0.05 * t))
+                      for t in range(40)])
+    got = realmotion.cells.truth_variogram(truth)
+    assert got.shape == (20,)  # min(TRUTH_LAGS, T // 2)
+    want = [np.mean([np.sum(np.sin(manifold.principal_angles(truth[t], truth[t + lag])) ** 2)
+                     for t in range(40 - lag)]) for lag in range(1, 21)]
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    long = np.concatenate([truth, truth[::-1], truth])
+    assert realmotion.cells.truth_variogram(long).shape == (realmotion.cells.TRUTH_LAGS,)
+
+
+def test_a_tune_cell_keeps_the_same_diagnosis_from_its_kept_truth_variogram(data) -> None:
+    # run_cell reads the truth's variogram from a cache shared by the memories of a sequence
+    # (and measures the stream's distances once for both fits): the same bytes as a run
+    # given its frames, which computes everything afresh.
+    path = str(data / "bend.mat")
+    for lam in (0.3, 0.7):
+        cell = MocapCell("tune", "bend", path, "noise 3%", lam, "none", 1, 0, 20, 0,
+                         keep=realmotion.cells.DIAGNOSIS_ARRAYS)
+        row, arrays = realmotion.cells.run_cell(cell)
+        row2, arrays2 = realmotion.cells.run_cell(cell, realmotion.cells.cell_frames(cell))
+        assert row == row2 and arrays.keys() == arrays2.keys()
+        for key in arrays:
+            assert arrays[key].tobytes() == arrays2[key].tobytes(), key
+        arrays["truth_variogram"][0] = -1.0  # the caller's copy, not the cache's
+        assert realmotion.cells.run_cell(cell)[1]["truth_variogram"][0] >= 0
+
+
 def test_fit_truth_recovers_a_power_law_and_rm13_with_a_geodesic_is_the_speed_law() -> None:
     from grassmann_ssr.variogram import PowerVariogram
     from realmotion.diagnostic import fit_truth

@@ -60,6 +60,7 @@ __all__ = [
     "quick_config",
     "run_cell",
     "shape_errors",
+    "truth_variogram",
     "tune_cells",
     "under_smoothed",
     "validate",
@@ -407,21 +408,41 @@ def run_cell(cell: MocapCell, frames: mocap.Frames | None = None
     if "deviations" in cell.keep:
         arrays["deviations"] = dev
     if "diagnosis" in cell.keep:
-        stream = readouts[tail]
-        d, geo = theory.diagnose(stream, n_boot=0), theory.diagnose(stream, n_boot=0,
-                                                                       exponent=2.0)
+        # The stream's distances once for both fits (the same bits as two diagnose calls).
+        dist = theory.stream_distances(readouts[tail])
+        d, geo = (theory.diagnose_distances(dist.sq_distances, metric=dist.metric,
+                                            coordinates=dist.coordinates, n_boot=0,
+                                            exponent=exponent) for exponent in (None, 2.0))
         arrays["diagnosis"] = diagnosis_array(d, DIAGNOSIS_LAYOUT)
         arrays["diagnosis_geodesic"] = diagnosis_array(geo, DIAGNOSIS_LAYOUT)
         arrays["stream_variogram"] = d.variogram
-        truth = fr.truth[tail]
-        lags = np.arange(1, min(TRUTH_LAGS, truth.shape[0] // 2) + 1)
-        arrays["truth_variogram"] = np.array(
-            [np.mean(manifold.dist_proj(truth[lag:], truth[:-lag]) ** 2) for lag in lags])
+        arrays["truth_variogram"] = (
+            truth_variogram(fr.truth[tail]) if frames is not None else
+            _kept_truth_variogram(cell.path, cell.condition, cell.seed, cell.frames,
+                                  tail.start).copy())
         if "posthoc" in cell.keep:
             arrays.update(_posthoc(readouts, fr.truth, tail, (d, geo)))
     if "gains" in cell.keep and gains is not None:
         arrays["gains"] = gains
     return row, arrays
+
+
+def truth_variogram(truth: np.ndarray) -> np.ndarray:
+    """The truth's own variogram, ``mean_t dist_proj(U_t, U_(t+l))^2`` for ``l = 1 ..
+    min(TRUTH_LAGS, T // 2)``."""
+    lags = np.arange(1, min(TRUTH_LAGS, truth.shape[0] // 2) + 1)
+    return np.array([np.mean(manifold.dist_proj(truth[lag:], truth[:-lag]) ** 2)
+                     for lag in lags])
+
+
+@functools.lru_cache(maxsize=16)
+def _kept_truth_variogram(path: str, condition: str, seed: int, frames: int,
+                          start: int) -> np.ndarray:
+    """:func:`truth_variogram` of a cell's frames from ``start`` on (cached as :func:`_frames`
+    is: the tune cells of every memory of a sequence share it)."""
+    out = truth_variogram(_frames(path, condition, seed, frames).truth[start:])
+    out.flags.writeable = False
+    return out
 
 
 #: The values of a tune cell's ``diagnosis`` array, in order (names of
@@ -457,19 +478,21 @@ def _top_subspace(C: np.ndarray, start: np.ndarray) -> np.ndarray:
     deviation of 1e-4 or more can show. ``start`` is the previous window's answer. The
     frames still moving after 40 steps (a small eigenvalue gap) get ``numpy.linalg.eigh``.
     """
-    V = start
-    moving = np.ones(C.shape[0], dtype=bool)
+    V = start.copy()
+    # The frames still moving, their matrices (copied only when a frame settles) and bases.
+    moving, Cm, Vm = np.arange(C.shape[0]), C, V
     for _ in range(40):
-        W = _orth_columns(C[moving] @ (C[moving] @ V[moving]))
-        R = W - V[moving] @ (np.swapaxes(V[moving], 1, 2) @ W)
-        V = V.copy()
+        W = _orth_columns(Cm @ (Cm @ Vm))
+        R = W - Vm @ (np.swapaxes(Vm, 1, 2) @ W)
         V[moving] = W
         still = np.linalg.norm(R, axis=(1, 2)) >= 1e-9
-        moving[np.flatnonzero(moving)[~still]] = False
-        if not moving.any():
-            return V
+        if not still.all():
+            moving, Cm = moving[still], Cm[still]
+            if not moving.size:
+                return V
+        Vm = V[moving]
     r = V.shape[2]
-    V[moving] = np.linalg.eigh(C[moving])[1][..., -r:]
+    V[moving] = np.linalg.eigh(Cm)[1][..., -r:]
     return V
 
 
