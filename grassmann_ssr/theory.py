@@ -560,22 +560,7 @@ class Filter:
         """
         if not self.stable:
             return math.inf
-        b, a = self.b, self.a
-        p, q = a.size - 1, b.size - 1
-        if p == 0:
-            return float(b @ b)
-        # Multiply y_t + sum_i a_i y_(t-i) = sum_j b_j e_(t-j) by y_(t-tau) and take
-        # means (unit white noise e): sum_i a_i c_|tau-i| = sum_(j>=tau) b_j g_(j-tau),
-        # tau = 0..p, for the autocovariances c_0..c_p; N_g = c_0.
-        g = signal.lfilter(b, a, np.eye(1, q + 1)[0])
-        rhs = np.zeros(p + 1)
-        for tau in range(min(p, q) + 1):
-            rhs[tau] = b[tau:] @ g[: q + 1 - tau]
-        rows = np.arange(p + 1)
-        M = np.zeros((p + 1, p + 1))
-        for i in range(p + 1):  # one coefficient at a time: its (row, column) pairs are distinct
-            M[rows, np.abs(rows - i)] += a[i]
-        return float(np.linalg.solve(M, rhs)[0])
+        return _stable_noise_gain(self.b, self.a)
 
     def impulse_response(self, length: int) -> Array:
         """``g_0, ..., g_(length - 1)`` by the recursion itself (an independent check)."""
@@ -615,6 +600,25 @@ class Filter:
             raise ValueError(f"filter: its impulse response needs {n} taps (pole radius "
                              f"{rho:.6g}), more than {_MAX_TAPS}")
         return self.impulse_response(n)
+
+
+def _stable_noise_gain(b: Array, a: Array) -> float:
+    """:attr:`Filter.noise_gain` of a filter known to be stable (no check of its poles)."""
+    p, q = a.size - 1, b.size - 1
+    if p == 0:
+        return float(b @ b)
+    # Multiply y_t + sum_i a_i y_(t-i) = sum_j b_j e_(t-j) by y_(t-tau) and take
+    # means (unit white noise e): sum_i a_i c_|tau-i| = sum_(j>=tau) b_j g_(j-tau),
+    # tau = 0..p, for the autocovariances c_0..c_p; N_g = c_0.
+    g = signal.lfilter(b, a, np.eye(1, q + 1)[0])
+    rhs = np.zeros(p + 1)
+    for tau in range(min(p, q) + 1):
+        rhs[tau] = b[tau:] @ g[: q + 1 - tau]
+    rows = np.arange(p + 1)
+    M = np.zeros((p + 1, p + 1))
+    for i in range(p + 1):  # one coefficient at a time: its (row, column) pairs are distinct
+        M[rows, np.abs(rows - i)] += a[i]
+    return float(np.linalg.solve(M, rhs)[0])
 
 
 def ssr_filter(k: int, feed: str = "raw") -> Filter:
@@ -1325,7 +1329,11 @@ def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = 
         lag_term = _vg.memory_bias(taps, beta, truth, f_autocorrelation=auto)
         if lag_term > best:
             break
-        value = lag_term + noise * total_filter(k, feed="corrected", memory=beta).noise_gain
+        # The corrected feed after a memory beta < 1 is stable for every k (its poles are
+        # beta and the corrected feed's, inside the unit circle: Proposition S14), so its
+        # noise gain needs no root-finding.
+        g = total_filter(k, feed="corrected", memory=beta)
+        value = lag_term + noise * _stable_noise_gain(g.b, g.a)
         if value < best:
             best_k, best = k, value
     else:

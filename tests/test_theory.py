@@ -1438,3 +1438,16 @@ def test_the_old_keyword_loop_still_works_with_a_warning_until_0_3() -> None:
         assert theory.LOOPS == theory.PLACEMENTS == ("cascade", "feedback")
     with pytest.raises(AttributeError, match="has no attribute 'LOOPZ'"):
         theory.LOOPZ  # noqa: B018
+
+
+@given(st.integers(1, 40), st.floats(0.0, 0.99))
+def test_the_diagnostic_noise_gain_of_the_corrected_feed_needs_no_stability_check(k, beta):
+    # _predict takes the corrected feed's noise gain after a memory without finding its poles
+    # (_stable_noise_gain): every such filter is stable, so it is Filter.noise_gain, and the
+    # sum of its squared impulse response.
+    from grassmann_ssr.theory import _stable_noise_gain
+
+    g = total_filter(k, feed="corrected", memory=beta)
+    assert g.stable
+    assert _stable_noise_gain(g.b, g.a) == g.noise_gain
+    assert g.noise_gain == pytest.approx(float(np.sum(g.taps() ** 2)), rel=1e-9)
