@@ -186,7 +186,7 @@ def taps_bias(taps: ArrayLike, truth: Truth) -> float:
 
 
 def autocorrelation(taps: ArrayLike) -> Array:
-    r"""``R_g(d) = sum_j g_j g_(j+d)`` for ``d = 0 .. N - 1``: the taps' autocorrelation.
+    r"""The taps' autocorrelation ``R_g(d) = sum_j g_j g_(j+d)``, ``0 <= d < N``.
 
     By FFT for more than 64 taps, directly otherwise (:func:`taps_bias` and
     :func:`memory_bias` use it).
