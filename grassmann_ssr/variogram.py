@@ -493,15 +493,18 @@ def _refined_basis(lags: Array, alphas: Array, betas: Array) -> Array:
     akey = tuple(float(a) for a in alphas)
     lkey = lags.tobytes()
     keys = [(lkey, float(b), akey) for b in betas]
-    missing = [k for k in dict.fromkeys(keys) if k not in _COLUMNS]
-    if len(_COLUMNS) + len(missing) > _COLUMNS_MAX:
-        _COLUMNS.clear()
-        missing = list(dict.fromkeys(keys))
+    # Read once into a local table, so that another thread clearing the cache cannot take
+    # a column from under this call.
+    cols = {k: _COLUMNS.get(k) for k in keys}
+    missing = [k for k, col in cols.items() if col is None]
     if missing:
         lg = lags.astype(np.intp)
         grid = _power_grid(np.asarray(akey), lags.size + 1 + max(_depth(k[1]) for k in missing))
         for k in missing:
             col = memory_variogram(lg, k[1], grid)
             col.flags.writeable = False
-            _COLUMNS[k] = col
-    return np.stack([_COLUMNS[k] for k in keys], axis=1)
+            cols[k] = col
+        if len(_COLUMNS) + len(missing) > _COLUMNS_MAX:
+            _COLUMNS.clear()
+        _COLUMNS.update((k, cols[k]) for k in missing)
+    return np.stack([cols[k] for k in keys], axis=1)

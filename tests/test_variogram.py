@@ -324,12 +324,17 @@ def test_the_refinement_basis_is_the_memory_variogram_of_each_grid_point(monkeyp
         want = np.stack([memory_variogram(lags.astype(np.intp), float(b), vg._power_grid(
             alphas, max_lag + 1 + vg._depth(float(b)))) for b in betas], axis=1)
         vg._COLUMNS.clear()
-        for limit in (4096, 4096, 20):  # computed, from the cache, after the cache is full
-            monkeypatch.setattr(vg, "_COLUMNS_MAX", limit)
+        for _ in range(2):  # computed, then from the cache
             got = vg._refined_basis(lags, alphas, betas)
             assert got.shape == (n_alphas, betas.size, max_lag)
             assert got.tobytes() == want.tobytes()
-            assert len(vg._COLUMNS) <= max(limit, betas.size)
+        # A full cache is emptied before this call's columns go in.
+        monkeypatch.setattr(vg, "_COLUMNS_MAX", 20)
+        vg._COLUMNS.clear()
+        vg._refined_basis(lags, alphas, betas * 0.5 + 1e-3)  # 13 other columns
+        assert vg._refined_basis(lags, alphas, betas).tobytes() == want.tobytes()
+        assert len(vg._COLUMNS) == betas.size
+        monkeypatch.undo()
 
 
 @given(st.integers(1, 200), st.integers(0, 2**32 - 1))
