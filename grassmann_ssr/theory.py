@@ -28,11 +28,11 @@ lag_cost, PowerVariogram
     What a filter's lag costs on a truth that is not a geodesic: a linear
     functional of the truth's variogram (T15, :mod:`grassmann_ssr.variogram`).
     Every law above that takes a ``speed`` also takes such a variogram.
-diagnose, Diagnosis, diagnose_distances, block_bootstrap_indices
+diagnose, Diagnosis, diagnose_distances, stream_distances, block_bootstrap_indices
     The truth's variogram, the noise and the memory from a state stream
     alone, and the predicted effect of SSR on it (T7, T8, T15 to T17); the
     same from lagged squared distances computed elsewhere (a stream too large
-    for memory), and the moving-block bootstrap it uses.
+    for memory) or once for several fits, and the moving-block bootstrap it uses.
 
 References
 ----------
@@ -47,7 +47,7 @@ import functools
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -74,6 +74,7 @@ __all__ = [
     "Diagnosis",
     "Filter",
     "PowerVariogram",
+    "StreamDistances",
     "block_bootstrap_indices",
     "cascade_raw_noise_gain",
     "diagnose",
@@ -90,6 +91,7 @@ __all__ = [
     "predicted_msd",
     "predicted_ratio",
     "ssr_filter",
+    "stream_distances",
     "total_filter",
 ]
 
@@ -558,22 +560,7 @@ class Filter:
         """
         if not self.stable:
             return math.inf
-        b, a = self.b, self.a
-        p, q = a.size - 1, b.size - 1
-        if p == 0:
-            return float(b @ b)
-        # Multiply y_t + sum_i a_i y_(t-i) = sum_j b_j e_(t-j) by y_(t-tau) and take
-        # means (unit white noise e): sum_i a_i c_|tau-i| = sum_(j>=tau) b_j g_(j-tau),
-        # tau = 0..p, for the autocovariances c_0..c_p; N_g = c_0.
-        g = signal.lfilter(b, a, np.eye(1, q + 1)[0])
-        rhs = np.zeros(p + 1)
-        for tau in range(min(p, q) + 1):
-            rhs[tau] = b[tau:] @ g[: q + 1 - tau]
-        rows = np.arange(p + 1)
-        M = np.zeros((p + 1, p + 1))
-        for i in range(p + 1):  # one coefficient at a time: its (row, column) pairs are distinct
-            M[rows, np.abs(rows - i)] += a[i]
-        return float(np.linalg.solve(M, rhs)[0])
+        return _stable_noise_gain(self.b, self.a)
 
     def impulse_response(self, length: int) -> Array:
         """``g_0, ..., g_(length - 1)`` by the recursion itself (an independent check)."""
@@ -613,6 +600,25 @@ class Filter:
             raise ValueError(f"filter: its impulse response needs {n} taps (pole radius "
                              f"{rho:.6g}), more than {_MAX_TAPS}")
         return self.impulse_response(n)
+
+
+def _stable_noise_gain(b: Array, a: Array) -> float:
+    """:attr:`Filter.noise_gain` of a filter known to be stable (no check of its poles)."""
+    p, q = a.size - 1, b.size - 1
+    if p == 0:
+        return float(b @ b)
+    # Multiply y_t + sum_i a_i y_(t-i) = sum_j b_j e_(t-j) by y_(t-tau) and take
+    # means (unit white noise e): sum_i a_i c_|tau-i| = sum_(j>=tau) b_j g_(j-tau),
+    # tau = 0..p, for the autocovariances c_0..c_p; N_g = c_0.
+    g = signal.lfilter(b, a, np.eye(1, q + 1)[0])
+    rhs = np.zeros(p + 1)
+    for tau in range(min(p, q) + 1):
+        rhs[tau] = b[tau:] @ g[: q + 1 - tau]
+    rows = np.arange(p + 1)
+    M = np.zeros((p + 1, p + 1))
+    for i in range(p + 1):  # one coefficient at a time: its (row, column) pairs are distinct
+        M[rows, np.abs(rows - i)] += a[i]
+    return float(np.linalg.solve(M, rhs)[0])
 
 
 def ssr_filter(k: int, feed: str = "raw") -> Filter:
@@ -1272,11 +1278,14 @@ def _raw_cascade_noise_gains(beta: float, kmax: int) -> Array:
 
 
 @functools.lru_cache(maxsize=256)
-def _corrected_taps(k: int) -> Array:
-    """The corrected feed's impulse response (the same for every stream: kept)."""
+def _corrected_taps(k: int) -> tuple[Array, Array]:
+    """The corrected feed's impulse response and its autocorrelation (the same for every
+    stream: kept)."""
     taps = ssr_filter(k, "corrected").taps()
+    auto = _vg.autocorrelation(taps)
     taps.flags.writeable = False
-    return taps
+    auto.flags.writeable = False
+    return taps, auto
 
 
 def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = True) -> dict:
@@ -1313,14 +1322,18 @@ def _predict(truth: PowerVariogram, noise: float, beta: float, resolved: bool = 
     best_k, best = 1, base
     for k in range(2, _DIAG_MAX_WINDOW + 1):
         try:
-            taps = _corrected_taps(k)
+            taps, auto = _corrected_taps(k)
         except ValueError:  # its impulse response outlasts any stream: not determined
             best_k = -1
             break
-        lag_term = _vg.memory_bias(taps, beta, truth)
+        lag_term = _vg.memory_bias(taps, beta, truth, f_autocorrelation=auto)
         if lag_term > best:
             break
-        value = lag_term + noise * total_filter(k, feed="corrected", memory=beta).noise_gain
+        # The corrected feed after a memory beta < 1 is stable for every k (its poles are
+        # beta and the corrected feed's, inside the unit circle: Proposition S14), so its
+        # noise gain needs no root-finding.
+        g = total_filter(k, feed="corrected", memory=beta)
+        value = lag_term + noise * _stable_noise_gain(g.b, g.a)
         if value < best:
             best_k, best = k, value
     else:
@@ -1421,20 +1434,84 @@ def diagnose(
     >>> d.best_window["raw"], round(d.ratio["raw"], 2)    # optimal_window(0.01, 0.002, 16, 2)
     (12, 0.13)
     """
-    X, metric = _stream(states, metric)
-    T = X.shape[0]
-    max_lag = min(64, T // 4) if max_lag is None else check_int(max_lag, "max_lag")
-    _check_lags(max_lag, T)
+    X, metric, max_lag = _stream_and_lags(states, metric, max_lag)
     # The options are checked before the distances, the costly part, are computed.
     n_boot = check_int(n_boot, "n_boot", 0)
     block = None if block is None else check_int(block, "block", 1)
     g = as_generator(rng)
     if exponent is not None:
         exponent = PowerVariogram(1.0, exponent).exponent
-    s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
-    return diagnose_distances(_sq_distances(X, max_lag, metric), metric=metric,
-                              coordinates=s, n_boot=n_boot, block=block, rng=g,
+    dist = _distances(X, metric, max_lag)
+    return diagnose_distances(dist.sq_distances, metric=dist.metric,
+                              coordinates=dist.coordinates, n_boot=n_boot, block=block, rng=g,
                               exponent=exponent)
+
+
+class StreamDistances(NamedTuple):
+    """A stream's lagged squared distances, as :func:`diagnose` measures them."""
+
+    #: ``D[l - 1, t] = d(S_t, S_(t+l))^2``, shape ``(max_lag, T - max_lag)``.
+    sq_distances: Array
+    #: ``"projection"`` or ``"frobenius"``.
+    metric: str
+    #: ``s = r (n - r)`` for a stream of bases of G(n, r), None for other states.
+    coordinates: int | None
+
+
+def stream_distances(states: Any, *, max_lag: int | None = None,
+                     metric: str = "auto") -> StreamDistances:
+    """The lagged squared distances :func:`diagnose` fits, for several fits of one stream.
+
+    ``diagnose(states, max_lag=..., metric=..., **options)`` is
+    ``diagnose_distances(D.sq_distances, metric=D.metric, coordinates=D.coordinates,
+    **options)`` with ``D = stream_distances(states, max_lag=..., metric=...)``,
+    the same bits: the distances, the costly part, are measured once for fits
+    that differ in their options (e.g. ``exponent``).
+
+    Parameters
+    ----------
+    states, max_lag, metric
+        As in :func:`diagnose`.
+
+    Returns
+    -------
+    StreamDistances
+        ``(sq_distances, metric, coordinates)``.
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`diagnose` for ``states``, ``max_lag`` and ``metric``.
+
+    Examples
+    --------
+    >>> from grassmann_ssr import trajectories
+    >>> tr = trajectories.make_trajectory("smooth", 16, 2, 600, rng=0, speed=0.002,
+    ...                                   drift=[trajectories.IIDNoise(0.01)])
+    >>> D = stream_distances(tr.observed)
+    >>> D.sq_distances.shape, D.metric, D.coordinates
+    ((64, 536), 'projection', 28)
+    >>> geo = diagnose_distances(D.sq_distances, metric=D.metric, coordinates=D.coordinates,
+    ...                          n_boot=0, exponent=2.0)
+    >>> geo.speed == diagnose(tr.observed, n_boot=0, exponent=2.0).speed
+    True
+    """
+    return _distances(*_stream_and_lags(states, metric, max_lag))
+
+
+def _stream_and_lags(states: Any, metric: str, max_lag: int | None) -> tuple[Array, str, int]:
+    """The validated stream, its metric and its largest lag (default ``min(64, T // 4)``)."""
+    X, metric = _stream(states, metric)
+    T = X.shape[0]
+    max_lag = min(64, T // 4) if max_lag is None else check_int(max_lag, "max_lag")
+    _check_lags(max_lag, T)
+    return X, metric, max_lag
+
+
+def _distances(X: Array, metric: str, max_lag: int) -> StreamDistances:
+    """:class:`StreamDistances` of a validated stream (:func:`_stream`)."""
+    s = X.shape[2] * (X.shape[1] - X.shape[2]) if metric == "projection" else None
+    return StreamDistances(_sq_distances(X, max_lag, metric), metric, s)
 
 
 def _check_lags(max_lag: int, T: int) -> None:

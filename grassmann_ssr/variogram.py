@@ -22,8 +22,9 @@ PowerVariogram
     ``gamma_u(l) = a l^alpha``, the truth model of the diagnostic.
 check_truth
     A truth as this module takes it: a speed (a geodesic) or a variogram.
-taps_bias
-    The lag cost of a filter given by its taps, for any truth variogram.
+taps_bias, autocorrelation
+    The lag cost of a filter given by its taps, for any truth variogram, and
+    the taps' autocorrelation it is computed with.
 memory_sums, memory_bias, memory_variogram
     The same after an exponential memory, in closed recursions (no
     truncated double sums), and the stream variogram that memory makes.
@@ -47,6 +48,7 @@ __all__ = [
     "EXPONENT_RANGE",
     "PowerVariogram",
     "StreamFit",
+    "autocorrelation",
     "check_truth",
     "fit_stream",
     "memory_bias",
@@ -179,9 +181,34 @@ def taps_bias(taps: ArrayLike, truth: Truth) -> float:
     g = np.asarray(taps, dtype=np.float64).reshape(-1)
     lags = np.arange(g.size, dtype=np.float64)
     gam = np.asarray(truth(lags), dtype=np.float64)
-    auto = signal.fftconvolve(g, g[::-1])[g.size - 1:] if g.size > 64 else np.correlate(
-        g, g, "full")[g.size - 1:]
+    auto = autocorrelation(g)
     return float(g[1:] @ gam[1:] - auto[1:] @ gam[1:])
+
+
+def autocorrelation(taps: ArrayLike) -> Array:
+    r"""The taps' autocorrelation ``R_g(d) = sum_j g_j g_(j+d)``, ``0 <= d < N``.
+
+    By FFT for more than 64 taps, directly otherwise (:func:`taps_bias` and
+    :func:`memory_bias` use it).
+
+    Parameters
+    ----------
+    taps : array_like, shape (N,)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+
+    Examples
+    --------
+    >>> autocorrelation([0.5, 0.25, 0.25])
+    array([0.375 , 0.1875, 0.125 ])
+    """
+    g = np.asarray(taps, dtype=np.float64).reshape(-1)
+    n = g.size
+    if n > 64:
+        return signal.fftconvolve(g, g[::-1])[n - 1:]
+    return np.correlate(g, g, "full")[n - 1:]
 
 
 def _depth(beta: float) -> int:
@@ -222,7 +249,8 @@ def _grid(truth: Truth | Array, n: int, beta: float) -> Array:
     return truth[..., :m]
 
 
-def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth) -> float:
+def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth, *,
+                f_autocorrelation: Array | None = None) -> float:
     r"""The lag cost of a filter ``f`` applied after an exponential memory ``beta``.
 
     ``g = f * h`` with ``h_m = (1 - beta) beta^m``; by Proposition T15, with
@@ -234,6 +262,8 @@ def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth) -> float:
               \Gamma_2(|a|),
 
     with no truncated impulse response of the memory (:func:`memory_sums`).
+    ``f_autocorrelation``, when given, is ``R_f`` as :func:`autocorrelation`
+    returns it (a caller that applies one filter again and again keeps it).
 
     Examples
     --------
@@ -247,8 +277,7 @@ def memory_bias(f_taps: ArrayLike, beta: float, truth: Truth) -> float:
     s1, s2 = memory_sums(_grid(truth, n, beta), beta, n)
     g1 = (1.0 - beta) * s1
     g2 = (1.0 - beta) / (1.0 + beta) * (s1 + s2)
-    auto = signal.fftconvolve(f, f[::-1])[n - 1:] if n > 64 else np.correlate(
-        f, f, "full")[n - 1:]
+    auto = autocorrelation(f) if f_autocorrelation is None else f_autocorrelation
     return float(f @ g1 - 0.5 * auto[0] * g2[0] - auto[1:] @ g2[1:])
 
 
@@ -396,7 +425,7 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
     alphas = (float(exponent),) if exponent is not None else _ALPHAS
     betas = np.asarray(_BETAS)
     V = _basis(L, alphas, _BETAS)                           # (A, B, L)
-    E = 2.0 * (1.0 - betas[:, None] ** lags[None, :])        # (B, L)
+    E = _error_basis(lags.tobytes())                         # (B, L)
     res, a, c = _nnls2(V * w, (E * w)[None, :, :], y)
     # The errors alone (truth part 0): the one-column fits of every memory.
     ew = E * w
@@ -412,9 +441,7 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
     for _ in range(_ROUNDS if exponent is None else _ROUNDS + 1):
         ag = np.linspace(a_lo, a_hi, _POINTS) if exponent is None else np.array([al])
         bg = np.linspace(b_lo, b_hi, _POINTS)
-        Vg = np.stack([memory_variogram(
-            lags.astype(np.intp), float(b), _power_grid(ag, L + 1 + _depth(float(b))))
-            for b in bg], axis=1)                            # (A, B, L)
+        Vg = _refined_basis(lags, ag, bg)                    # (A, B, L)
         Eg = 2.0 * (1.0 - bg[:, None] ** lags[None, :])
         r2, a2, c2 = _nnls2(Vg * w, (Eg * w)[None, :, :], y)
         ii, jj = np.unravel_index(int(np.argmin(r2)), r2.shape)
@@ -431,6 +458,53 @@ def fit_stream(lags: Array, gamma: Array, *, exponent: float | None = None) -> S
 
 
 def _power_grid(alphas: Array, m: int) -> Array:
+    """``l^alpha`` on ``l = 0 .. m - 1`` (0 at ``l = 0``), one row per exponent."""
     grid = np.arange(m, dtype=np.float64)[None, :] ** np.asarray(alphas)[:, None]
     grid[:, 0] = 0.0
     return grid
+
+
+@functools.lru_cache(maxsize=8)
+def _error_basis(lags_bytes: bytes) -> Array:
+    """``2 (1 - beta^l)`` for the memories of the coarse grid, ``(len(_BETAS), L)``, at the
+    float64 lags whose bytes are given (the same for every fit of a diagnosis: kept)."""
+    lags = np.frombuffer(lags_bytes, dtype=np.float64)
+    out = 2.0 * (1.0 - np.asarray(_BETAS)[:, None] ** lags[None, :])
+    out.flags.writeable = False
+    return out
+
+
+# The refinement's columns, kept across fits: a bootstrap's replicates often land on the
+# same grid points (keys: the lags' bytes, the memory, the exponents; values: read-only
+# (A, L) arrays). Cleared when full: at most about 30 MB.
+_COLUMNS: dict[tuple[bytes, float, tuple[float, ...]], Array] = {}
+_COLUMNS_MAX = 4096
+
+
+def _refined_basis(lags: Array, alphas: Array, betas: Array) -> Array:
+    """``V[alpha, beta, l - 1]`` at ``lags`` for a refinement grid of exponents and memories.
+
+    Each column is :func:`memory_variogram` of the unit-scale power truths of
+    ``alphas`` (:func:`_power_grid`) through one memory, computed once per
+    ``(lags, beta, alphas)`` and kept. The powers are taken once, for the
+    longest memory missing: a shorter one reads the first columns of the same
+    powers, the same numbers as powers taken to its own length.
+    """
+    akey = tuple(float(a) for a in alphas)
+    lkey = lags.tobytes()
+    keys = [(lkey, float(b), akey) for b in betas]
+    # Read once into a local table, so that another thread clearing the cache cannot take
+    # a column from under this call.
+    cols = {k: _COLUMNS.get(k) for k in keys}
+    missing = [k for k, col in cols.items() if col is None]
+    if missing:
+        lg = lags.astype(np.intp)
+        grid = _power_grid(np.asarray(akey), lags.size + 1 + max(_depth(k[1]) for k in missing))
+        for k in missing:
+            col = memory_variogram(lg, k[1], grid)
+            col.flags.writeable = False
+            cols[k] = col
+        if len(_COLUMNS) + len(missing) > _COLUMNS_MAX:
+            _COLUMNS.clear()
+        _COLUMNS.update((k, cols[k]) for k in missing)
+    return np.stack([cols[k] for k in keys], axis=1)

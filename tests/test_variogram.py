@@ -307,3 +307,46 @@ def test_fit_stream_separates_a_random_walk_from_a_memory():
     assert fit.exponent == pytest.approx(1.0, abs=2e-3)
     assert fit.memory == pytest.approx(beta, abs=1e-3)
     assert fit.error_variance == pytest.approx(c, rel=1e-2)
+
+
+def test_the_refinement_basis_is_the_memory_variogram_of_each_grid_point(monkeypatch):
+    # fit_stream's refinement reads its columns from a cache (_refined_basis), with the powers
+    # of the exponents taken once for the longest memory: the same bits as memory_variogram
+    # of each memory's own power grid, on a first call and on a call served from the cache.
+    from grassmann_ssr import variogram as vg
+
+    rng = np.random.default_rng(7)
+    for max_lag, n_alphas in ((64, 13), (9, 1), (20, 13)):
+        lags = np.arange(1.0, max_lag + 1)
+        lo, hi = np.sort(rng.uniform(0.25, 2.0, 2))
+        alphas = np.linspace(lo, hi, n_alphas)
+        betas = np.concatenate([[0.0], np.sort(rng.uniform(0.0, 0.99, 12))])
+        want = np.stack([memory_variogram(lags.astype(np.intp), float(b), vg._power_grid(
+            alphas, max_lag + 1 + vg._depth(float(b)))) for b in betas], axis=1)
+        vg._COLUMNS.clear()
+        for _ in range(2):  # computed, then from the cache
+            got = vg._refined_basis(lags, alphas, betas)
+            assert got.shape == (n_alphas, betas.size, max_lag)
+            assert got.tobytes() == want.tobytes()
+        # A full cache is emptied before this call's columns go in.
+        monkeypatch.setattr(vg, "_COLUMNS_MAX", 20)
+        vg._COLUMNS.clear()
+        vg._refined_basis(lags, alphas, betas * 0.5 + 1e-3)  # 13 other columns
+        assert vg._refined_basis(lags, alphas, betas).tobytes() == want.tobytes()
+        assert len(vg._COLUMNS) == betas.size
+        monkeypatch.undo()
+
+
+@given(st.integers(1, 200), st.integers(0, 2**32 - 1))
+def test_autocorrelation_is_the_lagged_sum_of_products(n, seed):
+    # variogram.autocorrelation (by FFT above 64 taps) against the sum as written, and
+    # memory_bias given it is memory_bias computing it.
+    from grassmann_ssr.variogram import autocorrelation
+
+    g = np.random.default_rng(seed).standard_normal(n)
+    want = np.array([g[: n - d] @ g[d:] for d in range(n)])
+    got = autocorrelation(g)
+    assert got.shape == (n,)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * float(g @ g))
+    truth = PowerVariogram(1e-4, 1.3)
+    assert memory_bias(g, 0.6, truth, f_autocorrelation=got) == memory_bias(g, 0.6, truth)
