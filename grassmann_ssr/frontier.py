@@ -48,8 +48,8 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import special
 
+from ._lazy import scipy_special
 from ._validation import check_int, check_positive, check_range, check_window_size
 from .theory import Filter
 
@@ -886,4 +886,4 @@ def gate_false_rejection(threshold: float, coordinates: int) -> float:
     c = check_positive(threshold, "threshold", allow_zero=False)
     s = check_int(coordinates, "coordinates", 1)
     # P(chi^2_s > x) is the regularised upper incomplete gamma Q(s/2, x/2).
-    return float(special.gammaincc(0.5 * s, 0.5 * c * c * s))
+    return float(scipy_special().gammaincc(0.5 * s, 0.5 * c * c * s))

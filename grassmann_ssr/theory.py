@@ -51,9 +51,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import signal
 
 from . import variogram as _vg
+from ._lazy import scipy_signal
 from ._validation import (
     as_generator,
     check_dims,
@@ -567,7 +567,7 @@ class Filter:
         length = check_int(length, "length", 1)
         x = np.zeros(length)
         x[0] = 1.0
-        return signal.lfilter(self.b, self.a, x)
+        return scipy_signal().lfilter(self.b, self.a, x)
 
     def msd(self, speed: Any, noise: float) -> float:
         """``v^2 L_g^2 + noise N_g``, the law of Proposition T2 (``noise = sigma^2 s``).
@@ -610,7 +610,7 @@ def _stable_noise_gain(b: Array, a: Array) -> float:
     # Multiply y_t + sum_i a_i y_(t-i) = sum_j b_j e_(t-j) by y_(t-tau) and take
     # means (unit white noise e): sum_i a_i c_|tau-i| = sum_(j>=tau) b_j g_(j-tau),
     # tau = 0..p, for the autocovariances c_0..c_p; N_g = c_0.
-    g = signal.lfilter(b, a, np.eye(1, q + 1)[0])
+    g = scipy_signal().lfilter(b, a, np.eye(1, q + 1)[0])
     rhs = np.zeros(p + 1)
     for tau in range(min(p, q) + 1):
         rhs[tau] = b[tau:] @ g[: q + 1 - tau]

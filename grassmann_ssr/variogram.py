@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import signal
 
+from ._lazy import scipy_signal
 from ._validation import check_positive, check_range
 
 __all__ = [
@@ -207,7 +207,7 @@ def autocorrelation(taps: ArrayLike) -> Array:
     g = np.asarray(taps, dtype=np.float64).reshape(-1)
     n = g.size
     if n > 64:
-        return signal.fftconvolve(g, g[::-1])[n - 1:]
+        return scipy_signal().fftconvolve(g, g[::-1])[n - 1:]
     return np.correlate(g, g, "full")[n - 1:]
 
 
@@ -234,9 +234,9 @@ def memory_sums(gamma_grid: Array, beta: float, n: int) -> tuple[Array, Array]:
     if beta == 0.0:
         s1 = gam[..., :n]
         return s1, np.zeros_like(s1)
-    back = signal.lfilter([1.0], [1.0, -beta], gam[..., ::-1], axis=-1)[..., ::-1]
+    back = scipy_signal().lfilter([1.0], [1.0, -beta], gam[..., ::-1], axis=-1)[..., ::-1]
     s1 = back[..., :n]
-    fwd = signal.lfilter([1.0], [1.0, -beta], gam[..., :n], axis=-1)
+    fwd = scipy_signal().lfilter([1.0], [1.0, -beta], gam[..., :n], axis=-1)
     s2 = fwd - gam[..., :n] + (beta ** np.arange(n)) * s1[..., :1]
     return s1, s2
 
