@@ -89,6 +89,30 @@ def qr_thin(A: Array) -> tuple[Array, Array]:
     return np.ascontiguousarray(Q), R
 
 
+def householder_q(A: Array) -> tuple[Array, list[float]]:
+    """The Q factor of :func:`qr_thin` and the diagonal of its R, for the basis of a span.
+
+    The same two driver calls as :func:`qr_thin`, without building R: for a caller
+    that needs only its pivots (:func:`grassmann_ssr.manifold.orthonormalize`).
+
+    Returns
+    -------
+    Q : ndarray, shape (m, n)
+        In Fortran order (LAPACK's); ``np.ascontiguousarray(Q)`` is
+        :func:`qr_thin`'s ``Q``.
+    pivots : list of float
+        ``diag(R)``, the signed pivots.
+    """
+    m, n = A.shape
+    lw_qr, lw_q = _qr_workspace(m, n)
+    qr, tau, _, info = lapack.dgeqrf(A, lwork=lw_qr)
+    _check(info, "dgeqrf")
+    pivots = qr.diagonal().tolist()  # read before dorgqr overwrites qr
+    Q, _, info = lapack.dorgqr(qr, tau, lwork=lw_q, overwrite_a=1)
+    _check(info, "dorgqr")
+    return Q, pivots
+
+
 def svd_thin(A: Array) -> tuple[Array, Array, Array]:
     """The thin SVD of one (m, n) float64 matrix: ``numpy.linalg.svd(A, full_matrices=False)``.
 

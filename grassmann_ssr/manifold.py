@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.blas import dgemm as _blas_dgemm
 
-from ._lapack import qr_thin, singular_values, svd_thin
+from ._lapack import householder_q, singular_values, svd_thin
 from ._validation import as_generator, check_dims, check_int, check_positive, choice, eye
 
 __all__ = [
@@ -338,9 +338,8 @@ def orthonormalize(A: ArrayLike) -> Array:
         # One matrix (the toy models' case, several times per step): LAPACK directly,
         # the same drivers as numpy.linalg.qr without its per-call overhead, and the
         # r pivots tested as Python floats (a NaN fails every comparison, so it fails).
-        Q, R = qr_thin(arr)
-        d = R.diagonal()
-        pivots = [abs(x) for x in d.tolist()]
+        Qf, signed = householder_q(arr)
+        pivots = [abs(x) for x in signed]
         floor = arr.shape[0] * _EPS * max(pivots)
         full_rank = all(p > floor for p in pivots) and max(pivots) > 0
     else:
@@ -355,8 +354,11 @@ def orthonormalize(A: ArrayLike) -> Array:
             "rank-deficient columns"
         )
     # The pivots are nonzero here, so copysign is the sign of each (a -0.0 pivot failed).
-    # Q is the factorization's own array: it is scaled in place.
-    Q *= np.copysign(1.0, d)[..., None, :]
+    if arr.ndim == 2:
+        # The signs applied while LAPACK's Fortran-ordered Q is copied to C order: the
+        # same products as scaling numpy's C-ordered Q.
+        return np.multiply(Qf, [math.copysign(1.0, x) for x in signed], order="C")
+    Q *= np.copysign(1.0, d)[..., None, :]  # the factorization's own array: in place
     return Q
 
 
