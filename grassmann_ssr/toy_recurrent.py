@@ -306,10 +306,16 @@ class _ToyModel(ABC):
         token_mask: ArrayLike | None,
         regularizer: StreamingRegularizer | None,
         raw_readout: bool,
+        valid_tokens: Array | None = None,
     ) -> StepOutput:
         """:meth:`step`; with ``raw_readout=False`` the raw read-out is left out (None)
         where the Interaction's basis is not the read-out (for :func:`run` without raw
-        deviations: one read-out per step less, the same state and read-out)."""
+        deviations: one read-out per step less, the same state and read-out).
+
+        ``valid_tokens``: the frame's valid tokens, already masked and checked finite by
+        :func:`run` (whose stream :func:`prepare_stream` validated), which :meth:`encode`
+        would only check and copy again.
+        """
         S_prev = self._S
         if valid and token_mask is not None and not np.asarray(token_mask).any():
             valid = False  # nothing observed: the same as a masked frame
@@ -318,7 +324,10 @@ class _ToyModel(ABC):
             return StepOutput(
                 S_prev.copy(), S_prev.copy(), B, B.copy(), None, None, float("nan"), None, False
             )
-        F = self.encode(tokens, token_mask)
+        if valid_tokens is None:
+            F = self.encode(tokens, token_mask)
+        else:  # a fresh array (boolean indexing copies): no second copy
+            F = valid_tokens.astype(np.float64, copy=False)
         S_raw, Y, B_head = self._interaction(S_prev, F)
         # Head: rebuild the tokens from their coefficients in the Interaction's basis.
         recon = Y @ B_head.T
@@ -1081,14 +1090,16 @@ def run(
         ok = bool(vm[t])
         # Non-finite valid tokens of a valid frame (the only entries the model reads); checked
         # frame by frame so that no temporary of the stream's size is formed.
-        if ok and not np.isfinite(X[t][tm[t]]).all():
+        valid_tokens = X[t][tm[t]] if ok else None
+        if ok and not np.isfinite(valid_tokens).all():
             if nonfinite == "raise":
                 raise ValueError(
                     f"frames: expected finite tokens, got NaN or Inf in frame {t} (pass "
                     "nonfinite='skip' to skip such frames, or mask them with valid=False)"
                 )
             ok = False
-        out = model._step(X[t], ok, tm[t], regularizer, raw_readout=raw_dev is not None)
+        out = model._step(X[t], ok, tm[t], regularizer, raw_readout=raw_dev is not None,
+                          valid_tokens=valid_tokens)
         if chunk is not None:
             i = t % chunk.shape[1]
             chunk[0, i] = out.readout
