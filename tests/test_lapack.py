@@ -46,7 +46,7 @@ def test_qr_thin_is_numpys_reduced_qr(A):
 def test_svd_thin_and_singular_values_are_numpys(A):
     before = A.copy()
     U, s, Vt = _lapack.svd_thin(A)
-    Un, sn, Vtn = np.linalg.svd(A, full_matrices=False)
+    Un, sn, _ = np.linalg.svd(A, full_matrices=False)
     scale = max(1.0, float(sn[0]))
     np.testing.assert_allclose(s, sn, rtol=0, atol=TOL * scale)
     # Singular vectors are unique up to sign only for distinct values; compare them
