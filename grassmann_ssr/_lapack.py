@@ -7,9 +7,10 @@ times per step of every toy model and regularizer on the Grassmann manifold.
 These functions call the same LAPACK drivers (``dgeqrf`` and ``dorgqr``, as numpy
 does for ``mode="reduced"``; ``dgesdd``, numpy's SVD driver) through
 :mod:`scipy.linalg.lapack`, with the workspace sizes from the drivers' own
-workspace queries, as numpy uses, and return C-ordered factors, as numpy does
-(memory order steers the summation order of later operations). They accept one
-2-D float64 matrix; callers keep numpy for stacks, whose loop numpy runs in C.
+workspace queries, as numpy uses; the SVD's factors come back C-ordered, as
+numpy's do (memory order steers the summation order of later operations), and
+the QR's Q in LAPACK's Fortran order for its caller to copy once. They accept
+one 2-D float64 matrix; callers keep numpy for stacks, whose loop numpy runs in C.
 
 Same driver and workspace means the same algorithm, and on this project's
 reference machine the same bits as numpy (tests/test_lapack.py compares them
@@ -24,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
 
-__all__ = ["qr_thin", "singular_values", "svd_thin"]
+__all__ = ["householder_q", "singular_values", "svd_thin"]
 
 Array = NDArray[np.float64]
 
@@ -41,14 +42,6 @@ def _qr_workspace(m: int, n: int) -> tuple[int, int]:
     return geqrf, max(int(work[0]), 1)
 
 
-@functools.lru_cache(maxsize=64)
-def _upper(n: int) -> NDArray[np.bool_]:
-    """The (n, n) upper-triangle mask, diagonal included (read-only: it is shared)."""
-    mask = np.triu(np.ones((n, n), dtype=bool))
-    mask.flags.writeable = False
-    return mask
-
-
 @functools.lru_cache(maxsize=256)
 def _svd_workspace(m: int, n: int, compute_uv: bool) -> int:
     """The optimal workspace of ``dgesdd`` for an (m, n) matrix (thin factors)."""
@@ -62,8 +55,12 @@ def _check(info: int, what: str) -> None:
         raise ValueError(f"LAPACK {what}: argument {-info} had an illegal value")
 
 
-def qr_thin(A: Array) -> tuple[Array, Array]:
-    """The thin QR factors of one (m, n) float64 matrix, m >= n: ``numpy.linalg.qr(A)``.
+def householder_q(A: Array) -> tuple[Array, list[float]]:
+    """The thin Q factor of one (m, n) float64 matrix, m >= n, and the diagonal of its R.
+
+    ``numpy.linalg.qr(A)``'s Q and ``diag(R)`` by the same two drivers (``dgeqrf``
+    then ``dorgqr``), without building R: for a caller that needs only its pivots
+    (:func:`grassmann_ssr.manifold.orthonormalize`).
 
     Parameters
     ----------
@@ -73,35 +70,10 @@ def qr_thin(A: Array) -> tuple[Array, Array]:
     Returns
     -------
     Q : ndarray, shape (m, n)
-        Orthonormal columns (Householder, ``dgeqrf`` then ``dorgqr``).
-    R : ndarray, shape (n, n)
-        Upper triangular; its diagonal may have either sign, as numpy's.
-    """
-    m, n = A.shape
-    lw_qr, lw_q = _qr_workspace(m, n)
-    qr, tau, _, info = lapack.dgeqrf(A, lwork=lw_qr)
-    _check(info, "dgeqrf")
-    R = np.where(_upper(n), qr[:n], 0.0)  # numpy.triu, without its per-call mask build
-    Q, _, info = lapack.dorgqr(qr, tau, lwork=lw_q, overwrite_a=1)
-    _check(info, "dorgqr")
-    # numpy returns C-ordered factors; so do these, because memory order steers the
-    # summation order of later reductions and products (and so their last bits).
-    return np.ascontiguousarray(Q), R
-
-
-def householder_q(A: Array) -> tuple[Array, list[float]]:
-    """The Q factor of :func:`qr_thin` and the diagonal of its R, for the basis of a span.
-
-    The same two driver calls as :func:`qr_thin`, without building R: for a caller
-    that needs only its pivots (:func:`grassmann_ssr.manifold.orthonormalize`).
-
-    Returns
-    -------
-    Q : ndarray, shape (m, n)
-        In Fortran order (LAPACK's); ``np.ascontiguousarray(Q)`` is
-        :func:`qr_thin`'s ``Q``.
+        Orthonormal columns, in Fortran order (LAPACK's):
+        ``np.ascontiguousarray(Q)`` is numpy's Q.
     pivots : list of float
-        ``diag(R)``, the signed pivots.
+        ``diag(R)``, the signed pivots (either sign, as numpy's).
     """
     m, n = A.shape
     lw_qr, lw_q = _qr_workspace(m, n)

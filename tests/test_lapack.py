@@ -30,16 +30,15 @@ def matrices(draw, tall: bool):
 
 
 @given(matrices(tall=True))
-def test_qr_thin_is_numpys_reduced_qr(A):
+def test_householder_q_is_numpys_reduced_qr(A):
     before = A.copy()
-    Q, R = _lapack.qr_thin(A)
+    Q, pivots = _lapack.householder_q(A)
     Qn, Rn = np.linalg.qr(A)
     np.testing.assert_allclose(Q, Qn, rtol=0, atol=TOL)
-    np.testing.assert_allclose(R, Rn, rtol=0, atol=TOL * max(1.0, np.abs(A).max()))
+    np.testing.assert_allclose(pivots, np.diagonal(Rn), rtol=0,
+                               atol=TOL * max(1.0, np.abs(A).max()))
     np.testing.assert_array_equal(A, before)  # the input is never modified
-    assert Q.flags.c_contiguous and R.flags.c_contiguous  # numpy's layout
-    assert Q.shape == A.shape and R.shape == (A.shape[1], A.shape[1])
-    np.testing.assert_array_equal(R, np.triu(R))
+    assert Q.shape == A.shape and len(pivots) == A.shape[1]
 
 
 @given(matrices(tall=False))
@@ -68,12 +67,14 @@ def test_same_bits_as_numpy_where_both_bundle_the_same_kernels():
     rng = np.random.default_rng(7)
     cases = [rng.standard_normal(shape) for shape in [(16, 2), (12, 16), (40, 3), (3, 3)]]
     probe = np.linalg.qr(cases[0])[0]
-    if not np.array_equal(probe, _lapack.qr_thin(cases[0])[0]):
+    if not np.array_equal(probe, _lapack.householder_q(cases[0])[0]):
         pytest.skip("numpy and scipy bundle LAPACK builds that round differently here")
     for A in cases:
         if A.shape[0] >= A.shape[1]:
-            for ours, theirs in zip(_lapack.qr_thin(A), np.linalg.qr(A), strict=True):
-                np.testing.assert_array_equal(ours, theirs)
+            Q, pivots = _lapack.householder_q(A)
+            Qn, Rn = np.linalg.qr(A)
+            np.testing.assert_array_equal(Q, Qn)
+            np.testing.assert_array_equal(pivots, np.diagonal(Rn))
         for ours, theirs in zip(_lapack.svd_thin(A), np.linalg.svd(A, full_matrices=False),
                                 strict=True):
             np.testing.assert_array_equal(ours, theirs)
