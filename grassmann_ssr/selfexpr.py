@@ -1185,16 +1185,12 @@ class SSR(_Streaming):
         self._head = 0
 
     # -- inspection -----------------------------------------------------------------
-    def _order(self, m: int, full: bool, p: int) -> Array:
-        """Physical slots of the window of m states, oldest first (current = slot p)."""
-        return _ring_order(m, full, p)
-
     def window_states(self) -> Array:
         """The buffered states, oldest first: a copy of shape ``(m, *state_shape)``."""
         if self._buf is None:
             return np.empty((0,))
         m = self._count
-        order = self._order(m, m == self.window, (self._head - 1) % self.window)
+        order = _ring_order(m, m == self.window, (self._head - 1) % self.window)
         if self.granularity == "token":
             return np.ascontiguousarray(self._buf[:, order].swapaxes(0, 1))
         return self._buf[order].copy()
